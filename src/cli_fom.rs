@@ -60,22 +60,29 @@ pub fn run(photons: u64, json: bool) -> Result<(), FomError> {
             .iter()
             .map(|(tau, sa, d, dfom)| {
                 serde_json::json!({"optical_depth": tau, "semi_analytic": sa, "direct_measured": d,
-                    "direct_fom_per_s": dfom, "gain": sa.fom_per_s / dfom})
+                    "direct_fom_per_s": dfom, "gain": sa.fom_per_s / dfom,
+                    "cpu_s_to_5_percent_median": cpu_s_to(sa, 0.05)})
             })
             .collect();
         println!("{}", serde_json::to_string_pretty(&v).expect("json"));
         return Ok(());
     }
-    println!("FOM = 1/(relative variance x CPU time) of the gated target image, {photons} photons, one core");
-    println!("{:>4} {:>14} {:>10} {:>12} {:>14} {:>14} {:>10}", "OD", "mode", "cpu_s", "median_err", "FOM_per_s", "direct_FOM", "gain");
+    println!("FOM = 1/(relative variance x CPU time) of the gated target image, {photons} photons, one core (process CPU time)");
+    println!("{:>4} {:>14} {:>10} {:>12} {:>14} {:>14} {:>10} {:>12}", "OD", "mode", "cpu_s", "median_err", "FOM_per_s", "direct_FOM", "gain", "cpu_s_to_5%");
     for (tau, sa, d, dfom) in &rows {
         println!(
-            "{:>4} {:>14} {:>10.2} {:>12.4} {:>14.3e} {:>14.3e} {:>10.2e}",
-            tau, sa.mode, sa.cpu_s, sa.median_relative_error, sa.fom_per_s, dfom, sa.fom_per_s / dfom
+            "{:>4} {:>14} {:>10.2} {:>12.4} {:>14.3e} {:>14.3e} {:>10.2e} {:>12.1}",
+            tau, sa.mode, sa.cpu_s, sa.median_relative_error, sa.fom_per_s, dfom, sa.fom_per_s / dfom, cpu_s_to(sa, 0.05)
         );
         println!("{:>4} {:>14} {:>10.2} {:>12} (direct mode scored {:.3e} J in the gate)", "", "direct", d.cpu_s, "-", d.gated_energy_j);
     }
     Ok(())
+}
+
+/// CPU time at which the median per-pixel error would reach `target`,
+/// since the variance falls as 1/photons.
+fn cpu_s_to(r: &fom::FomReport, target: f64) -> f64 {
+    r.cpu_s * (r.median_relative_error / target).powi(2)
 }
 
 /// Gated energy of the target pixels (≥ 10 % of the 90th-percentile pixel) in `r`.

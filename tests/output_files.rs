@@ -37,6 +37,7 @@ fn test_scene(gate: Gate, analyzer: Analyzer) -> Scene {
         targets: Vec::new(),
         background: Background { z_m: 50.0, surface: Surface { albedo: 0.3, brdf: Brdf::Lambertian } },
         time_bins: TimeBinning { start_s: 10e-9, bin_width_s: 2e-9, bins: BINS },
+        variance_reduction: Default::default(),
         hash: String::new(),
     };
     scene.hash = scene.compute_hash();
@@ -99,8 +100,10 @@ fn test_result(scene: &Scene) -> RenderResult {
             absorbed_targets_j: 0.15,
             escaped_j: 0.2,
             timed_out_j: 0.05,
+            vr_weight_change_j: 0.0,
         },
         refractive_index: N_WATER,
+        variance_reduction: Default::default(),
     }
 }
 
@@ -258,8 +261,13 @@ fn all_files_round_trip() {
         "absorbed_targets_j",
         "escaped_j",
         "timed_out_j",
+        "vr_weight_change_j",
     ] {
         assert!(budget[key].is_f64(), "energy_budget_j lacks {key}");
+    }
+    let vr = &s["variance_reduction"];
+    for key in ["split_photons", "killed_photons", "forced_collision_splits", "weight_window_splits", "roulette_killed", "roulette_survived"] {
+        assert!(vr[key].is_u64(), "variance_reduction lacks {key}: {vr}");
     }
     assert_eq!(budget["absorbed_medium_j"], 0.2);
     assert!(close(s["image_j_per_count"].as_f64().unwrap(), files.image_j_per_count));

@@ -416,3 +416,19 @@ fn the_documented_example_parses() {
         parse_scene_str(&doc[start..end], "docs/scene-format.md").unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(scene.targets.len(), 1);
 }
+
+#[test]
+fn variance_reduction_settings_are_checked() {
+    let table = |body: &str| format!("{BASE}\n[variance_reduction]\n{body}\n");
+    assert_invalid(&table("receiver_bias = 1.25"), "variance_reduction.receiver_bias", "1.25", 0);
+    assert_invalid(&table("roulette_below = -0.125"), "variance_reduction.roulette_below", "-0.125", 0);
+    assert_invalid(&table("roulette_below = 0.5\nsurvival_weight = 0.0625"), "variance_reduction.survival_weight", "0.0625", 0);
+    assert_invalid(&table("split_above = 1.375"), "variance_reduction.split_above", "1.375", 0);
+    assert_invalid(&table("receiver_cone_deg = 120.5"), "variance_reduction.receiver_cone_deg", "120.5", 0);
+    let e = parse_err(&table("forced_collision = \"sometimes\""));
+    assert!(e.to_string().contains("sometimes") || e.to_string().contains("unknown variant"), "{e}");
+    let e = parse_err(&table("roulete_below = 0.1"));
+    assert!(e.to_string().contains("roulete_below"), "{e}");
+    let ok = parse_scene_str(&table("forced_collision = \"first\"\nsplit_above = inf\nreceiver_bias = 0.2"), FILE).expect("valid");
+    assert!(ok.variance_reduction.split_above.is_infinite());
+}

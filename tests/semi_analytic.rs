@@ -178,3 +178,60 @@ fn unbiased_for_a_forward_peaked_mie_cloud() {
     let phase = r#"{ kind = "mie", distribution = "monodisperse", radius_um = 10.0, index = "water" }"#;
     check_unbiased("Mie 10 um", &fog_scene_with_phase(2.0, phase, 1.5, 0.0, 0.3), 6_000_000, 1_000_000);
 }
+
+// ---------------------------------------------------------------- variance reduction
+//
+// The tests above run the default settings (forced collisions on every
+// flight, implicit absorption, roulette below 0.25, splitting above 10).
+// These push every technique hard, or turn all of them off, and check the
+// result is still the direct-mode answer.
+
+/// Receiver-cone biasing on half the interactions, a narrow weight window
+/// so roulette and splitting fire all the time, and forced collisions.
+#[test]
+fn unbiased_with_receiver_bias_roulette_and_splitting() {
+    let toml = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3)
+        + "[variance_reduction]\nforced_collision = \"all\"\nroulette_below = 0.5\nsurvival_weight = 1.0\nsplit_above = 2.0\nreceiver_bias = 0.5\nreceiver_cone_deg = 20.0\n";
+    let sc = scene(&toml);
+    check_unbiased("biased + window", &toml, 6_000_000, 400_000);
+    let r = run_mode(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), 20_000, 3).0;
+    let c = r.variance_reduction;
+    eprintln!("counts over 20k photons: {c:?}");
+    assert!(c.forced_splits > 20_000 && c.window_splits > 1000 && c.roulette_killed > 1000 && c.receiver_biased > 10_000, "{c:?}");
+}
+
+/// All variance reduction off: the plain local estimate.
+#[test]
+fn unbiased_with_variance_reduction_off() {
+    let toml = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3) + "[variance_reduction]\nforced_collision = \"off\"\nroulette_below = 0.0\nsplit_above = inf\n";
+    check_unbiased("VR off", &toml, 6_000_000, 1_000_000);
+}
+
+/// With variance reduction the energy budget closes exactly once the
+/// weight it added is counted, and that weight is zero within its noise.
+#[test]
+fn energy_budget_closes_with_variance_reduction() {
+    let toml = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3) + "[variance_reduction]\nroulette_below = 0.5\nsplit_above = 2.0\nreceiver_bias = 0.3\n";
+    let sc = scene(&toml);
+    let r = run_mode(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), 200_000, 5).0;
+    let b = r.budget;
+    let closure = (b.accounted_j() - (b.launched_j + b.vr_weight_change_j)) / b.launched_j;
+    eprintln!("budget {b:?}, closure {closure:.2e}, net VR weight {:.3e} of launched", b.vr_weight_change_j / b.launched_j);
+    assert!(closure.abs() < 1e-9, "closure {closure}");
+    assert!((b.vr_weight_change_j / b.launched_j).abs() < 0.05);
+}
+
+/// Branch stacks and roulette draw from the chunk's stream, so thread count
+/// still cannot change a single bit.
+#[test]
+fn variance_reduction_is_deterministic_across_threads() {
+    let toml = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3) + "[variance_reduction]\nroulette_below = 0.5\nsplit_above = 2.0\nreceiver_bias = 0.3\n";
+    let sc = scene(&toml);
+    let mode = Mode::SemiAnalytic(ApertureSampling::Auto);
+    let runs: Vec<RenderResult> = [1, 3]
+        .iter()
+        .map(|&t| render_with(&sc, &RenderOptions { photons: 30_000, seed: 9, threads: Some(t) }, mode, &mut [], None).expect("render"))
+        .collect();
+    assert!(runs[0].cube.iter().zip(&runs[1].cube).all(|(a, b)| a.to_bits() == b.to_bits()));
+    assert_eq!(runs[0].variance_reduction, runs[1].variance_reduction);
+}

@@ -79,7 +79,10 @@ pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fracti
     let last = tb.bin_of((gate.delay_s + gate.width_s).min(tb.end_s() - 1e-15)).unwrap_or(tb.bins - 1);
     let mut pixels = GatedPixels::new(scene.camera.pixels, first, last);
     let opts = RenderOptions { photons, seed, threads: Some(1) };
+    let cpu_start = process_cpu_s();
     let r = render_with(scene, &opts, mode, &mut [&mut pixels], None)?;
+    // CPU time, not wall time: other work on the machine must not count.
+    let cpu_s = process_cpu_s().zip(cpu_start).map_or(r.wall_s, |(end, start)| end - start);
     let n = photons as f64;
     // The reference level is the 90th percentile of the lit pixels, not the
     // brightest one, which may hold a single large local-estimate score.
@@ -100,14 +103,22 @@ pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fracti
     let report = FomReport {
         mode: mode.name().to_string(),
         photons,
-        cpu_s: r.wall_s,
+        cpu_s,
         target_pixels: rel_var.len(),
         relative_variance: mean_rel_var,
         median_relative_error: median,
-        fom_per_s: 1.0 / (mean_rel_var * r.wall_s),
+        fom_per_s: 1.0 / (mean_rel_var * cpu_s),
         gated_energy_j: pixels.sum.iter().sum(),
     };
     Ok((report, r))
+}
+
+/// User + system CPU time of this process, s.
+pub fn process_cpu_s() -> Option<f64> {
+    use nix::sys::resource::{getrusage, UsageWho};
+    let u = getrusage(UsageWho::RUSAGE_SELF).ok()?;
+    let secs = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 * 1e-6;
+    Some(secs(u.user_time()) + secs(u.system_time()))
 }
 
 /// The direct-mode FOM implied by a reference image: an analog photon

@@ -15,6 +15,7 @@ pub mod result;
 pub mod runner;
 pub mod source;
 pub mod transport;
+pub mod variance_reduction;
 
 pub use local_estimate::ApertureSampling;
 pub use result::RenderResult;

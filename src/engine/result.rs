@@ -34,6 +34,10 @@ pub struct EnergyBudget {
     pub escaped_j: f64,
     /// Still travelling when the time window closed.
     pub timed_out_j: f64,
+    /// Net weight that variance reduction added (Russian roulette and
+    /// importance-sampling corrections): zero on average, exactly zero in
+    /// direct mode. `launched_j + vr_weight_change_j` equals the end states.
+    pub vr_weight_change_j: f64,
 }
 
 impl EnergyBudget {
@@ -45,9 +49,11 @@ impl EnergyBudget {
         self.absorbed_targets_j += o.absorbed_targets_j;
         self.escaped_j += o.escaped_j;
         self.timed_out_j += o.timed_out_j;
+        self.vr_weight_change_j += o.vr_weight_change_j;
     }
 
-    /// Sum of all end states; equals `launched_j` when nothing is lost.
+    /// Sum of all end states; equals `launched_j + vr_weight_change_j` when
+    /// nothing is lost.
     pub fn accounted_j(&self) -> f64 {
         self.captured_j
             + self.absorbed_medium_j
@@ -113,6 +119,8 @@ pub struct RenderResult {
     pub budget: EnergyBudget,
     /// Refractive index of the medium (to turn times into ranges).
     pub refractive_index: f64,
+    /// What variance reduction did (all zero in direct mode).
+    pub variance_reduction: super::variance_reduction::VrCounts,
 }
 
 impl RenderResult {

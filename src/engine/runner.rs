@@ -11,6 +11,7 @@ use super::medium::StratifiedMedium;
 use super::result::{EnergyBudget, RenderResult, Tally, ORDER_CLASSES};
 use super::source::{SourceSet, Uniform};
 use super::transport::{run_history, HistoryCounts, World};
+use super::variance_reduction::WeightWindow;
 use super::{EngineError, Progress, RenderOptions};
 use crate::scene::Scene;
 use rand::Rng;
@@ -236,6 +237,14 @@ pub fn render_with(
         max_time_s: scene.max_time_s(),
         time_bins: scene.time_bins,
         photon_weight_j: prepared.sources.total_energy_j / opts.photons as f64,
+        window: None,
+    };
+    let world = match mode {
+        Mode::Direct => world,
+        Mode::SemiAnalytic(_) => {
+            let ww = WeightWindow::new(&scene.variance_reduction, world.photon_weight_j);
+            World { window: Some(ww), ..world }
+        }
     };
     let semi_analytic;
     let estimator: &dyn Estimator = match mode {
@@ -290,6 +299,7 @@ pub fn render_with(
             budget.add(&out.budget);
             counts.scatterings += out.counts.scatterings;
             counts.reflections += out.counts.reflections;
+            counts.vr.add(&out.counts.vr);
         }
         done = (batch_end * CHUNK_PHOTONS).min(opts.photons);
         if let Some(p) = progress {
@@ -319,12 +329,14 @@ pub fn render_with(
         budget,
         refractive_index: scene.medium.refractive_index,
         mode: mode.name().to_string(),
+        variance_reduction: counts.vr,
     })
 }
 
 fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, photons: u64, bins: usize) -> ChunkOutput {
     let mut rng = ChunkRng::new(seed, chunk);
     let mut sink = HistorySink::default();
+    let mut stack = Vec::new();
     let mut out = ChunkOutput {
         detections: Vec::new(),
         history_ends: Vec::new(),
@@ -334,7 +346,7 @@ fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, ph
     };
     for _ in 0..photons {
         sink.detections.clear();
-        run_history(world, estimator, &mut rng, &mut sink, &mut out.budget, &mut out.counts);
+        run_history(world, estimator, &mut rng, &mut sink, &mut out.budget, &mut out.counts, &mut stack);
         if !sink.detections.is_empty() {
             out.detections.extend_from_slice(&sink.detections);
             out.history_ends.push(out.detections.len() as u32);

@@ -85,6 +85,7 @@ pub(super) fn write_summary_json(
         "received_by_order_j": by_order(&|k| r.received_by_order[k].map(|t| t.sum)),
         "received_by_order_stderr_j": by_order(&|k| r.received_by_order[k].map(|t| t.stderr(n))),
         "energy_budget_j": r.budget,
+        "variance_reduction": variance_reduction_json(scene, r),
         "image_j_per_count": image.j_per_count,
         "image_max_j": image.max_j,
         "image_gate_ns": [gate.delay_s * 1e9, (gate.delay_s + gate.width_s) * 1e9],
@@ -92,4 +93,22 @@ pub(super) fn write_summary_json(
         "files": ALL_FILES,
     });
     write_json(path, &value)
+}
+
+/// What variance reduction did: the counts of split and killed photons,
+/// and the settings (which apply only to the semi-analytic mode).
+fn variance_reduction_json(scene: &Scene, r: &RenderResult) -> serde_json::Value {
+    let c = r.variance_reduction;
+    let direct = r.mode == "direct";
+    json!({
+        "active": !direct,
+        "split_photons": c.forced_splits + c.window_splits,
+        "killed_photons": c.roulette_killed,
+        "forced_collision_splits": c.forced_splits,
+        "weight_window_splits": c.window_splits,
+        "roulette_killed": c.roulette_killed,
+        "roulette_survived": c.roulette_survived,
+        "receiver_biased_directions": c.receiver_biased,
+        "settings": if direct { serde_json::Value::Null } else { json!(scene.variance_reduction) },
+    })
 }

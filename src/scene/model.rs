@@ -27,8 +27,59 @@ pub struct Scene {
     pub targets: Vec<Target>,
     pub background: Background,
     pub time_bins: TimeBinning,
+    /// How the semi-analytic mode samples histories (direct mode ignores it).
+    pub variance_reduction: VarianceReduction,
     /// Hex digest of the canonical scene content (see `Scene::compute_hash`).
     pub hash: String,
+}
+
+/// Variance-reduction settings of the semi-analytic mode. Weights are
+/// relative to the launch weight of a photon (pulse energy / photons).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct VarianceReduction {
+    /// Which flights toward a surface are split into uncollided and collided branches.
+    pub forced_collision: ForcedCollision,
+    /// Russian roulette below this relative weight ...
+    pub roulette_below: f64,
+    /// ... and survivors carry this relative weight.
+    pub survival_weight: f64,
+    /// Photons heavier than this are split into equal copies.
+    pub split_above: f64,
+    /// Probability of drawing a new direction in the cone toward the receiver.
+    pub receiver_bias: f64,
+    /// Half-angle of that cone, rad.
+    pub receiver_cone_half_angle_rad: f64,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ForcedCollision {
+    Off,
+    /// Only the flight from the source.
+    First,
+    /// Every flight toward a surface.
+    #[default]
+    All,
+}
+
+impl Default for VarianceReduction {
+    fn default() -> Self {
+        Self {
+            forced_collision: ForcedCollision::All,
+            roulette_below: 0.25,
+            survival_weight: 1.0,
+            split_above: 10.0,
+            receiver_bias: 0.0,
+            receiver_cone_half_angle_rad: 5f64.to_radians(),
+        }
+    }
+}
+
+impl VarianceReduction {
+    /// Plain local estimate: no forced collisions, no biasing, no window.
+    pub fn off() -> Self {
+        Self { forced_collision: ForcedCollision::Off, roulette_below: 0.0, survival_weight: 0.0, split_above: f64::INFINITY, receiver_bias: 0.0, ..Self::default() }
+    }
 }
 
 /// The propagating medium between scatterers (sets the speed of light).

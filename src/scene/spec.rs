@@ -32,6 +32,7 @@ pub struct SceneSpec {
     #[serde(default)]
     pub target: Vec<S<TargetSpec>>,
     pub output: Opt<OutputSpec>,
+    pub variance_reduction: Opt<VarianceReductionSpec>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -300,4 +301,15 @@ pub struct OutputSpec {
     pub time_start_ns: Opt<f64>,
     pub time_bin_ns: Opt<f64>,
     pub time_span_ns: Opt<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VarianceReductionSpec {
+    pub forced_collision: Opt<crate::scene::ForcedCollision>,
+    pub roulette_below: Opt<f64>,
+    pub survival_weight: Opt<f64>,
+    pub split_above: Opt<f64>,
+    pub receiver_bias: Opt<f64>,
+    pub receiver_cone_deg: Opt<f64>,
 }

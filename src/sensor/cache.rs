@@ -21,6 +21,7 @@
 //! failure means the file is rendered again and replaced (never a panic).
 
 use crate::engine::result::{EnergyBudget, RenderResult, Tally, ORDER_CLASSES};
+use crate::engine::variance_reduction::VrCounts;
 use crate::engine::{self, EngineError, Progress, RenderOptions};
 use crate::scene::{Scene, TimeBinning};
 use std::fs::{self, File};
@@ -28,7 +29,7 @@ use std::io::{self, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: &[u8; 8] = b"UNDQCUBE";
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 static CRC: crc::Crc<u64> = crc::Crc::<u64>::new(&crc::CRC_64_XZ);
 
 #[derive(Debug, thiserror::Error)]
@@ -195,10 +196,14 @@ fn encode<W: Write>(o: &mut Out<W>, key: &str, photons: u64, seed: u64, r: &Rend
         row.iter().try_for_each(|t| o.tally(t))?;
     }
     let b = &r.budget;
-    for v in [b.launched_j, b.captured_j, b.absorbed_medium_j, b.absorbed_background_j, b.absorbed_targets_j, b.escaped_j, b.timed_out_j] {
+    for v in [b.launched_j, b.captured_j, b.absorbed_medium_j, b.absorbed_background_j, b.absorbed_targets_j, b.escaped_j, b.timed_out_j, b.vr_weight_change_j] {
         o.f64(v)?;
     }
     o.f64(r.refractive_index)?;
+    let v = &r.variance_reduction;
+    for n in [v.forced_splits, v.window_splits, v.roulette_killed, v.roulette_survived, v.receiver_biased] {
+        o.u64(n)?;
+    }
     let crc = std::mem::replace(&mut o.crc, CRC.digest()).finalize();
     o.w.write_all(&crc.to_le_bytes())
 }
@@ -375,8 +380,16 @@ pub fn read_file(path: &Path, key: &str, photons: u64, seed: u64) -> io::Result<
         absorbed_targets_j: i.f64()?,
         escaped_j: i.f64()?,
         timed_out_j: i.f64()?,
+        vr_weight_change_j: i.f64()?,
     };
     let refractive_index = i.f64()?;
+    let variance_reduction = VrCounts {
+        forced_splits: i.u64()?,
+        window_splits: i.u64()?,
+        roulette_killed: i.u64()?,
+        roulette_survived: i.u64()?,
+        receiver_biased: i.u64()?,
+    };
     if i.remaining != 0 {
         return Err(bad("trailing bytes after the result"));
     }
@@ -407,5 +420,6 @@ pub fn read_file(path: &Path, key: &str, photons: u64, seed: u64) -> io::Result<
         received_by_order,
         budget,
         refractive_index,
+        variance_reduction,
     })
 }

@@ -43,6 +43,7 @@ pub fn scene(pixels: usize, time_bins: TimeBinning, pulse_delay_s: f64) -> Scene
         targets: Vec::new(),
         background: Background { z_m: 50.0, surface: Surface { albedo: 0.3, brdf: Brdf::Lambertian } },
         time_bins,
+        variance_reduction: Default::default(),
         hash: String::new(),
     };
     scene.hash = scene.compute_hash();
@@ -88,6 +89,7 @@ pub fn result(scene: &Scene, cube: Vec<f64>) -> RenderResult {
         received_by_order,
         budget: EnergyBudget { launched_j: received[0].sum, captured_j: received[0].sum, ..Default::default() },
         refractive_index: scene.medium.refractive_index,
+        variance_reduction: Default::default(),
     }
 }
 

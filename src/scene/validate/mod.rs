@@ -18,7 +18,7 @@ use clouds::clouds;
 use phase::PhaseContext;
 use sources::{source, SourceDraft};
 use targets::targets;
-use super::file::{span_of, Ctx, Result, Rule, Span, FINITE, FRACTION, POSITIVE};
+use super::file::{span_of, Ctx, Result, Rule, Span, FINITE, FRACTION, NON_NEGATIVE, POSITIVE};
 use super::spec::*;
 use super::*;
 
@@ -75,6 +75,7 @@ pub(super) fn build_scene(ctx: &Ctx, spec: &SceneSpec, default_name: &str) -> Re
         targets,
         background,
         time_bins,
+        variance_reduction: variance_reduction(ctx, spec.variance_reduction.as_ref())?,
         hash: String::new(),
     })
 }
@@ -195,6 +196,44 @@ fn brdf(b: Option<&S<BrdfKind>>) -> Brdf {
         None | Some(BrdfKind::Lambertian) => Brdf::Lambertian,
     }
 }
+
+// ---------------------------------------------------------------- variance reduction
+
+fn variance_reduction(ctx: &Ctx, spec: Option<&S<VarianceReductionSpec>>) -> Result<VarianceReduction> {
+    let d = VarianceReduction::default();
+    let Some(spec) = spec else { return Ok(d) };
+    let v = spec.get_ref();
+    let f = "variance_reduction";
+    let roulette_below = ctx.opt_num(&v.roulette_below, &format!("{f}.roulette_below"), NON_NEGATIVE, d.roulette_below)?;
+    let survival_weight = ctx.opt_num(&v.survival_weight, &format!("{f}.survival_weight"), POSITIVE, d.survival_weight)?;
+    let split_above = match &v.split_above {
+        // `inf` turns splitting off; TOML spells it `inf`.
+        Some(x) if x.get_ref().is_infinite() && *x.get_ref() > 0.0 => f64::INFINITY,
+        other => ctx.opt_num(other, &format!("{f}.split_above"), POSITIVE, d.split_above)?,
+    };
+    let receiver_bias = ctx.opt_num(&v.receiver_bias, &format!("{f}.receiver_bias"), UNIT_INTERVAL_OPEN, d.receiver_bias)?;
+    let cone_deg = ctx.opt_num(&v.receiver_cone_deg, &format!("{f}.receiver_cone_deg"), CONE_DEG, d.receiver_cone_half_angle_rad.to_degrees())?;
+    if survival_weight < roulette_below {
+        let span = v.survival_weight.as_ref().map_or(spec.span(), |s| s.span());
+        return Err(ctx.err(span, &format!("{f}.survival_weight"), format!("must be >= roulette_below ({roulette_below})")));
+    }
+    // Copies of a split photon must not fall back under the roulette line.
+    if split_above < 2.0 * survival_weight {
+        let span = v.split_above.as_ref().map_or(spec.span(), |s| s.span());
+        return Err(ctx.err(span, &format!("{f}.split_above"), format!("must be >= 2 x survival_weight ({})", 2.0 * survival_weight)));
+    }
+    Ok(VarianceReduction {
+        forced_collision: v.forced_collision.as_ref().map_or(d.forced_collision, |x| *x.get_ref()),
+        roulette_below,
+        survival_weight,
+        split_above,
+        receiver_bias,
+        receiver_cone_half_angle_rad: cone_deg.to_radians(),
+    })
+}
+
+const UNIT_INTERVAL_OPEN: Rule = Rule { ok: |x| (0.0..1.0).contains(&x), text: "in [0, 1)" };
+const CONE_DEG: Rule = Rule { ok: |x| x > 0.0 && x <= 90.0, text: "in (0, 90]" };
 
 // ---------------------------------------------------------------- time
 
