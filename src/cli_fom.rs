@@ -35,6 +35,11 @@ pub fn fog_scene(tau: f64) -> Result<Scene, SceneError> {
     let v = sc.medium.speed_m_per_s();
     sc.camera.gate.delay_s = 2.0 * 99.0 / v;
     sc.camera.gate.width_s = 2.0 * 1.5 / v + 6e-9;
+    // The time window ends with the gate, as a range-gated camera's does:
+    // light that would arrive later cannot reach the gated image, so the
+    // engine stops following it (exactly, see `transport::run_branch`).
+    let gate_end_s = sc.camera.gate.delay_s + sc.camera.gate.width_s;
+    sc.time_bins.bins = ((gate_end_s - sc.time_bins.start_s) / sc.time_bins.bin_width_s).ceil() as usize;
     sc.name = format!("bench fog OD{tau}");
     sc.hash = sc.compute_hash();
     Ok(sc)

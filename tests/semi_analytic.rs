@@ -203,7 +203,7 @@ fn unbiased_with_receiver_bias_roulette_and_splitting() {
 /// All variance reduction off: the plain local estimate.
 #[test]
 fn unbiased_with_variance_reduction_off() {
-    let toml = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3) + "[variance_reduction]\nforced_collision = \"off\"\nroulette_below = 0.0\nsplit_above = inf\n";
+    let toml = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3) + "[variance_reduction]\nforced_collision = \"off\"\nroulette_below = 0.0\nsplit_above = inf\nsurface_estimate = false\n";
     check_unbiased("VR off", &toml, 6_000_000, 1_000_000);
 }
 
@@ -234,4 +234,21 @@ fn variance_reduction_is_deterministic_across_threads() {
         .collect();
     assert!(runs[0].cube.iter().zip(&runs[1].cube).all(|(a, b)| a.to_bits() == b.to_bits()));
     assert_eq!(runs[0].variance_reduction, runs[1].variance_reduction);
+}
+
+/// The surface (double local) estimate against the plain local estimate:
+/// both semi-analytic, so errors are small enough to catch a few-percent
+/// bias in the scattered light that reaches the targets.
+#[test]
+fn surface_estimate_agrees_with_the_plain_local_estimate() {
+    let base = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3);
+    let on = scene(&(base.clone() + "[variance_reduction]\nsurface_estimate = true\n"));
+    let off = scene(&(base + "[variance_reduction]\nsurface_estimate = false\n"));
+    let mode = Mode::SemiAnalytic(ApertureSampling::Auto);
+    let (a, a_regions) = run_mode(&off, mode, 1_000_000, 11);
+    let (b, b_regions) = run_mode(&on, mode, 1_000_000, 12);
+    assert!(compare("surface estimate bins", &a.waveform_total, a.photons, &b.waveform_total, b.photons) >= 10);
+    assert!(compare("surface estimate regions", &a_regions.tallies, a.photons, &b_regions.tallies, b.photons) >= 10);
+    let per_order = |r: &RenderResult| r.received_by_order.iter().map(|o| o[0]).collect::<Vec<_>>();
+    compare("surface estimate orders", &per_order(&a), a.photons, &per_order(&b), b.photons);
 }

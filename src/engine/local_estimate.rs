@@ -46,6 +46,8 @@ pub struct SemiAnalytic {
     luts: Vec<PhaseLut>,
     rim: aperture::Rim,
     pub sampling: ApertureSampling,
+    /// Half-width of the detector as a tangent of the angle off axis.
+    tangent_half_width: f64,
 }
 
 impl SemiAnalytic {
@@ -54,6 +56,7 @@ impl SemiAnalytic {
             luts: world_layers.iter().map(|l| PhaseLut::new(l.phase.as_ref())).collect(),
             rim: aperture::Rim::new(camera),
             sampling,
+            tangent_half_width: 0.5 * camera.pixels as f64 * camera.pixel_pitch_m / camera.image_distance_m,
         }
     }
 
@@ -87,6 +90,95 @@ impl SemiAnalytic {
             }
         }
         aperture::uniform_area(world.camera, a, &mut rng)
+    }
+
+    /// The double local estimate at a scattering at `photon.position`: a
+    /// surface point s is drawn by a ray from the lens centre through a
+    /// uniform point of the detector's tangent rectangle (area density
+    /// p_ω·cos θ_c/r_c²), the scattered light that would reach s unscattered
+    /// is weighted by F·e^−τ·cos θ_s/r², and s's reflection estimate sends
+    /// it into the aperture. Photons that really fly from a scattering to a
+    /// point this sampler can draw (`camera_sees_first`) skip their own
+    /// reflection estimate, so every path is counted once.
+    fn surface_estimate(&self, world: &World, photon: &Photon, layer: usize, rng: &mut dyn Uniform, sink: &mut HistorySink) {
+        let d = photon.direction;
+        let plane_normal = d.cross(photon.reference);
+        let l = &world.medium.layers[layer];
+        let intensity_j_per_sr = |u: DVec3| {
+            let phi = u.dot(plane_normal).atan2(u.dot(photon.reference));
+            let f = l.phase.matrix(d.dot(u).clamp(-1.0, 1.0));
+            photon.weight_j * l.single_scattering_albedo * f.apply(stokes::rotate_reference(photon.stokes, phi))[0]
+        };
+        self.via_surface(world, photon, intensity_j_per_sr, photon.scatterings + 1, rng, sink);
+    }
+
+    /// Light leaving `photon.position` with `intensity_j_per_sr(u)` toward
+    /// unit `u`, reaching unscattered a surface point s drawn by a ray from
+    /// the lens centre through a uniform point of the detector's tangent
+    /// rectangle (area density p_ω·cos θ_c/r_c²), and reflected by s into
+    /// the aperture: the double local estimate.
+    fn via_surface(&self, world: &World, photon: &Photon, intensity_j_per_sr: impl FnOnce(DVec3) -> f64, order: u32, rng: &mut dyn Uniform, sink: &mut HistorySink) {
+        let cam = world.camera;
+        let t = self.tangent_half_width;
+        let (x, y) = (t * (2.0 * rng.uniform() - 1.0), t * (2.0 * rng.uniform() - 1.0));
+        let ray = cam.forward + cam.right * x + cam.up * y;
+        let len = ray.length();
+        let omega = ray / len;
+        let p_omega = len * len * len / (4.0 * t * t);
+        let reach_m = (world.max_time_s - photon.time_s) * world.speed_m_per_s;
+        let Some(hit) = world.geometry.intersect(cam.position, omega, reach_m) else { return };
+        let s = cam.position + omega * hit.distance_m;
+        let n = if hit.normal.dot(omega) > 0.0 { -hit.normal } else { hit.normal };
+        let a = photon.position;
+        let to_s = s - a;
+        let dist = to_s.length();
+        let u = to_s / dist;
+        let cos_s = -n.dot(u);
+        if cos_s <= 0.0 || dist + hit.distance_m - cam.aperture_radius_m > reach_m {
+            return;
+        }
+        if world.geometry.intersect(a, u, dist * (1.0 - 1e-9)).is_some() {
+            return; // something hides s from `a`
+        }
+        let intensity = intensity_j_per_sr(u);
+        if intensity <= 0.0 {
+            return;
+        }
+        let tau = world.medium.optical_depth(a, u, dist);
+        let p_area = p_omega * (-n.dot(omega)) / (hit.distance_m * hit.distance_m);
+        let at_s_j = intensity * (-tau).exp() * cos_s / (dist * dist * p_area);
+        let surface = world.geometry.surface(hit.surface);
+        let mut rng = DynUniform(rng);
+        let Some(sample) = aperture::uniform_area(cam, s, &mut rng) else { return };
+        let cos_out = n.dot(sample.direction);
+        if cos_out <= 0.0 {
+            return;
+        }
+        let brdf_cos = match surface.brdf {
+            Brdf::Lambertian => cos_out / PI,
+        };
+        let energy = at_s_j * surface.albedo * brdf_cos * sample.inv_pdf_sr;
+        let at_surface = Photon { position: s, time_s: photon.time_s + dist / world.speed_m_per_s, ..*photon };
+        let m = stokes::any_perpendicular(sample.direction);
+        self.score(world, &at_surface, &sample, [1.0, 0.0, 0.0, 0.0], m, energy, order, sink);
+    }
+
+    /// Whether `s` is a point the surface estimate can draw: inside the
+    /// detector's tangent rectangle and the first surface on the ray from
+    /// the lens centre.
+    fn camera_sees_first(&self, world: &World, s: DVec3) -> bool {
+        let cam = world.camera;
+        let rel = s - cam.position;
+        let depth = rel.dot(cam.forward);
+        if depth <= 0.0 {
+            return false;
+        }
+        let t = self.tangent_half_width;
+        if rel.dot(cam.right).abs() > t * depth || rel.dot(cam.up).abs() > t * depth {
+            return false;
+        }
+        let dist = rel.length();
+        world.geometry.intersect(cam.position, rel / dist, dist * (1.0 - 1e-9)).is_none()
     }
 
     /// Whether light from `a` can land on the detector: its chief-ray image,
@@ -129,7 +221,16 @@ impl Estimator for SemiAnalytic {
 
     fn on_interaction(&self, world: &World, photon: &Photon, event: Interaction, rng: &mut dyn Uniform, sink: &mut HistorySink) {
         let a = photon.position;
+        let surface_estimates = world.window.is_some_and(|w| w.surface_estimate);
+        if let (true, Interaction::Scatter { layer }) = (surface_estimates, event) {
+            self.surface_estimate(world, photon, layer, rng, sink);
+        }
         if !self.in_view(world, a) {
+            return;
+        }
+        // The surface estimate at the last scattering already counted light
+        // that flies straight from there to here.
+        if surface_estimates && photon.after_scatter && matches!(event, Interaction::Reflect { .. }) && self.camera_sees_first(world, a) {
             return;
         }
         match event {

@@ -31,6 +31,8 @@ pub struct Photon {
     pub scatterings: u32,
     /// Scatterings and surface reflections so far.
     pub interactions: u32,
+    /// The last interaction was a volume scattering (not a reflection).
+    pub after_scatter: bool,
 }
 
 /// Everything a history needs, built once per render.
@@ -89,6 +91,7 @@ pub fn run_history(
         path_m: 0.0,
         scatterings: 0,
         interactions: 0,
+        after_scatter: false,
     };
     budget.launched_j += photon.weight_j;
     stack.clear();
@@ -112,7 +115,10 @@ fn run_branch(
     let Branch { mut photon, mut uncollided } = branch;
     loop {
         let time_left_m = (world.max_time_s - photon.time_s) * world.speed_m_per_s;
-        if time_left_m <= 0.0 {
+        // Light from here needs at least the straight path to the aperture,
+        // so a photon without that much time left can never be detected.
+        let to_receiver_m = (photon.position.distance(world.camera.position) - world.camera.aperture_radius_m).max(0.0);
+        if time_left_m <= to_receiver_m {
             budget.timed_out_j += photon.weight_j;
             return;
         }
@@ -145,6 +151,7 @@ fn run_branch(
                 counts.scatterings += 1;
                 estimator.on_interaction(world, &photon, Interaction::Scatter { layer }, rng, sink);
                 photon.interactions += 1;
+                photon.after_scatter = true;
                 let layer = &world.medium.layers[layer];
                 match world.window {
                     None => {
@@ -172,6 +179,7 @@ fn run_branch(
                 let normal = if h.normal.dot(photon.direction) > 0.0 { -h.normal } else { h.normal };
                 estimator.on_interaction(world, &photon, Interaction::Reflect { surface, normal }, rng, sink);
                 photon.interactions += 1;
+                photon.after_scatter = false;
                 let absorb_u = if world.window.is_some() { 0.0 } else { rng.uniform() };
                 match geometry::reflect(surface, normal, absorb_u, rng.uniform(), rng.uniform()) {
                     Some(dir) => {
@@ -398,6 +406,7 @@ mod tests {
                 path_m: 0.0,
                 scatterings: 0,
                 interactions: 0,
+                after_scatter: false,
             };
             for _ in 0..10_000 {
                 scatter(&mut p, phase.as_ref(), &mut rng);
@@ -428,6 +437,7 @@ mod tests {
                 path_m: 0.0,
                 scatterings: 0,
                 interactions: 0,
+                after_scatter: false,
             };
             scatter(&mut p, phase.as_ref(), &mut rng);
             if p.direction.dot(DVec3::X).abs() < 0.02 {

@@ -58,6 +58,7 @@ pub struct WeightWindow {
     pub split_above_j: f64,
     pub receiver_bias: f64,
     pub cone_cos: f64,
+    pub surface_estimate: bool,
 }
 
 impl WeightWindow {
@@ -69,6 +70,7 @@ impl WeightWindow {
             split_above_j: vr.split_above * launch_weight_j,
             receiver_bias: vr.receiver_bias,
             cone_cos: vr.receiver_cone_half_angle_rad.cos(),
+            surface_estimate: vr.surface_estimate,
         }
     }
 

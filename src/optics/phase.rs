@@ -189,7 +189,10 @@ impl HenyeyGreenstein {
 
     pub fn f11(&self, cos_theta: f64) -> f64 {
         let g = self.g;
-        (1.0 - g * g) * INV_4PI / (1.0 + g * g - 2.0 * g * cos_theta).powf(1.5)
+        {
+            let x = 1.0 + g * g - 2.0 * g * cos_theta;
+            (1.0 - g * g) * INV_4PI / (x * x.sqrt())
+        }
     }
 }
 

@@ -49,6 +49,11 @@ pub struct VarianceReduction {
     pub receiver_bias: f64,
     /// Half-angle of that cone, rad.
     pub receiver_cone_half_angle_rad: f64,
+    /// At each scattering, also estimate the light that reaches a surface
+    /// point seen by the camera and is reflected into the aperture (the
+    /// double local estimate), in place of the reflection estimate of
+    /// photons that really fly from a scattering to such a point.
+    pub surface_estimate: bool,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
@@ -71,6 +76,7 @@ impl Default for VarianceReduction {
             split_above: 10.0,
             receiver_bias: 0.0,
             receiver_cone_half_angle_rad: 5f64.to_radians(),
+            surface_estimate: true,
         }
     }
 }
@@ -78,7 +84,7 @@ impl Default for VarianceReduction {
 impl VarianceReduction {
     /// Plain local estimate: no forced collisions, no biasing, no window.
     pub fn off() -> Self {
-        Self { forced_collision: ForcedCollision::Off, roulette_below: 0.0, survival_weight: 0.0, split_above: f64::INFINITY, receiver_bias: 0.0, ..Self::default() }
+        Self { forced_collision: ForcedCollision::Off, roulette_below: 0.0, survival_weight: 0.0, split_above: f64::INFINITY, receiver_bias: 0.0, surface_estimate: false, ..Self::default() }
     }
 }
 

@@ -312,4 +312,5 @@ pub struct VarianceReductionSpec {
     pub split_above: Opt<f64>,
     pub receiver_bias: Opt<f64>,
     pub receiver_cone_deg: Opt<f64>,
+    pub surface_estimate: Opt<bool>,
 }
