@@ -6,6 +6,7 @@
 //! ([`engine::RenderResult`]); [`output`] writes it to disk.
 
 pub mod engine;
+pub mod multiscatter;
 pub mod optics;
 pub mod output;
 pub mod scene;

@@ -16,6 +16,7 @@ use undique::output::{self, OutputError};
 use undique::scene::{self, Scene, SceneError};
 
 mod cli_fom;
+mod cli_multiscatter;
 mod cli_optics;
 mod cli_serve;
 
@@ -40,6 +41,10 @@ enum Command {
     Mie(cli_optics::MieArgs),
     /// The phase matrix table and integral properties a scene's cloud uses.
     Phase(cli_optics::PhaseArgs),
+    /// Lidar multiple scattering: ratio of total to single scattering versus
+    /// penetration depth into a cloud, per receiver field of view (CSV, SVG,
+    /// JSON); see docs/multiple-scattering.md.
+    Multiscatter(cli_multiscatter::MultiscatterArgs),
     /// Serve the emulated gated camera on a link (`pty: /dev/pts/N` is the
     /// first line on stdout); see protocols/ugcp.md.
     Serve(cli_serve::ServeArgs),
@@ -150,6 +155,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => run_bench(args),
         Command::Mie(args) => return cli_optics::run_mie(args),
         Command::Phase(args) => return cli_optics::run_phase(args),
+        Command::Multiscatter(args) => return cli_multiscatter::run(args),
         Command::Serve(args) => return cli_serve::run_serve(args),
         Command::BenchLink(args) => return cli_serve::run_bench_link(args),
     };

@@ -1,0 +1,171 @@
+//! The `undique multiscatter` subcommand: renders a ground-based lidar scene
+//! with the semi-analytic estimator and writes, for several circular receiver
+//! fields of view, the ratio of the total to the singly scattered return
+//! versus penetration depth into the cloud (CSV, SVG plot, JSON summary).
+//! Without a scene it runs the embedded Bissonnette et al. (1995) case,
+//! scenes/lidar_c1_cloud.toml; docs/multiple-scattering.md explains it.
+
+use clap::Args;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use undique::engine::{self, ApertureSampling, EngineError, Mode, RenderOptions};
+use undique::multiscatter::{self, FovTally, MultiscatterError, RatioTable};
+use undique::output::OutputError;
+use undique::scene::{self, Scene, SceneError};
+
+/// The intercomparison case, embedded so that the command runs anywhere.
+pub const LIDAR_SCENE_TOML: &str = include_str!("../scenes/lidar_c1_cloud.toml");
+
+/// Penetration depths of the printed table, m (cells ending there).
+const TABLE_DEPTHS_M: [f64; 6] = [30.0, 60.0, 90.0, 150.0, 210.0, 300.0];
+
+#[derive(Args, Debug)]
+pub struct MultiscatterArgs {
+    /// Scene file (TOML) [default: the embedded scenes/lidar_c1_cloud.toml].
+    scene: Option<PathBuf>,
+
+    /// Photons to launch (underscores and exponents like 2e6 are accepted).
+    #[arg(long, short = 'n', value_name = "N", default_value = "4000000", value_parser = crate::parse_photons)]
+    photons: u64,
+
+    /// Random seed; the same seed gives the same result for any thread count.
+    #[arg(long, short = 's', value_name = "S", default_value_t = 1)]
+    seed: u64,
+
+    /// Worker threads [default: all cores].
+    #[arg(long, short = 't', value_name = "T", value_parser = crate::parse_threads)]
+    threads: Option<usize>,
+
+    /// Receiver fields of view, half-angles in mrad, comma-separated.
+    #[arg(long, value_name = "MRAD,..", value_delimiter = ',', default_value = "0.5,1,2.5,5", allow_hyphen_values = true)]
+    fov_mrad: Vec<f64>,
+
+    /// Time bins per range cell of the output (coarser cells, smaller errors).
+    #[arg(long, value_name = "K", default_value_t = 1, value_parser = crate::parse_threads)]
+    cell_bins: usize,
+
+    /// Output directory [default: out/<scene name>].
+    #[arg(long, short = 'o', value_name = "DIR")]
+    out: Option<PathBuf>,
+}
+
+#[derive(Debug, thiserror::Error)]
+enum RunError {
+    #[error("{0}")]
+    Scene(#[from] SceneError),
+    #[error("{0}")]
+    Setup(#[from] MultiscatterError),
+    #[error("render failed: {0}")]
+    Engine(#[from] EngineError),
+    #[error("{0}")]
+    Output(#[from] OutputError),
+}
+
+impl RunError {
+    /// 2 for bad input (scene, fields of view), 1 for runtime failures.
+    fn exit_code(&self) -> u8 {
+        match self {
+            RunError::Scene(_) | RunError::Setup(_) => 2,
+            RunError::Engine(_) | RunError::Output(_) => 1,
+        }
+    }
+}
+
+pub fn run(args: MultiscatterArgs) -> ExitCode {
+    match run_inner(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+fn run_inner(args: &MultiscatterArgs) -> Result<(), RunError> {
+    let scene: Scene = match &args.scene {
+        Some(path) => scene::load_scene_file(path)?,
+        None => {
+            eprintln!("using the embedded scene scenes/lidar_c1_cloud.toml");
+            scene::parse_scene_str(LIDAR_SCENE_TOML, "scenes/lidar_c1_cloud.toml")?
+        }
+    };
+    let mut tally = FovTally::new(&scene, &args.fov_mrad, args.cell_bins)?;
+    let out_dir = args.out.clone().unwrap_or_else(|| Path::new("out").join(crate::sanitize_name(&scene.name)));
+    let opts = RenderOptions { photons: args.photons, seed: args.seed, threads: args.threads };
+    eprintln!("rendering {} photons (semi-analytic estimator) ...", args.photons);
+    let result = engine::render_with(&scene, &opts, Mode::SemiAnalytic(ApertureSampling::Auto), &mut [&mut tally], None)?;
+    let table = tally.table(result.photons);
+
+    let case = case_properties(&scene);
+    let summary = serde_json::json!({
+        "scene": scene.name,
+        "scene_hash": scene.hash,
+        "version": env!("CARGO_PKG_VERSION"),
+        "mode": result.mode,
+        "photons": result.photons,
+        "seed": result.seed,
+        "threads": result.threads,
+        "wall_s": result.wall_s,
+        "case": case,
+        "fov_mrad": table.layout.fov_mrad,
+        "fov_equivalent_mrad": table.layout.fov_equivalent_mrad,
+        "fov_pixels": table.layout.fov_pixels,
+        "cell_bins": table.layout.bins_per_cell,
+        "cell_depth_m": cell_width_m(&table),
+        "ratio_at_depths": table.rows_at(&TABLE_DEPTHS_M),
+        "files": { "csv": multiscatter::RATIO_CSV, "svg": multiscatter::RATIO_SVG },
+    });
+    let title = format!("{}: total / single scattering ({} photons)", scene.name, result.photons);
+    let files = multiscatter::write_files(&out_dir, &table, &title, &summary)?;
+    print_report(&scene, &result, &table, &files);
+    Ok(())
+}
+
+/// Optics of the cloud the depths refer to, for the summary.
+fn case_properties(scene: &Scene) -> serde_json::Value {
+    let Some(cloud) = scene.clouds.iter().min_by(|a, b| a.z_start_m.total_cmp(&b.z_start_m)) else {
+        return serde_json::Value::Null;
+    };
+    let thickness = cloud.z_end_m - cloud.z_start_m;
+    let tau = cloud.profile.optical_depth(thickness);
+    let f11_back = undique::optics::phase::build(&cloud.phase).matrix(-1.0).f11;
+    let albedo = cloud.single_scattering_albedo;
+    serde_json::json!({
+        "cloud_base_m": cloud.z_start_m,
+        "cloud_top_m": cloud.z_end_m,
+        "mean_extinction_per_m": tau / thickness,
+        "optical_depth": tau,
+        "single_scattering_albedo": albedo,
+        "f11_180_per_sr": f11_back,
+        "lidar_ratio_sr": if f11_back > 0.0 { 1.0 / (albedo * f11_back) } else { f64::INFINITY },
+    })
+}
+
+fn cell_width_m(table: &RatioTable) -> f64 {
+    let e = &table.layout.cell_edges_range_m;
+    if e.len() >= 2 { e[1] - e[0] } else { 0.0 }
+}
+
+fn print_report(scene: &Scene, r: &engine::RenderResult, table: &RatioTable, files: &multiscatter::MultiscatterFiles) {
+    println!("scene:       {} ({})", scene.name, scene.hash);
+    println!("photons:     {} in {:.1} s on {} threads (semi-analytic)", r.photons, r.wall_s, r.threads);
+    println!("cells:       {:.3} m of range each", cell_width_m(table));
+    println!("ratio total/single in the cell ending at each depth (± standard error):");
+    let mut header = format!("{:>10}", "depth_m");
+    for f in &table.layout.fov_mrad {
+        header.push_str(&format!(" {:>18}", format!("{f} mrad")));
+    }
+    println!("{header}");
+    for &d in &TABLE_DEPTHS_M {
+        let Some(k) = table.layout.cell_ending_at(d) else { continue };
+        let mut line = format!("{:>10.1}", table.layout.cell_depth_m(k));
+        for c in &table.fovs {
+            let e = c.ratio[k];
+            line.push_str(&format!(" {:>18}", format!("{:.3} ± {:.3}", e.value, e.stderr)));
+        }
+        println!("{line}");
+    }
+    println!("csv:         {}", files.csv.display());
+    println!("plot:        {}", files.svg.display());
+    println!("summary:     {}", files.json.display());
+}
