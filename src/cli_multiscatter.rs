@@ -9,7 +9,7 @@ use clap::Args;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use undique::engine::{self, ApertureSampling, EngineError, Mode, RenderOptions};
-use undique::multiscatter::{self, FovTally, MultiscatterError, RatioTable};
+use undique::multiscatter::{self, FovTally, MultiscatterError, RatioTable, SmallAngleDouble};
 use undique::output::OutputError;
 use undique::scene::{self, Scene, SceneError};
 
@@ -97,6 +97,7 @@ fn run_inner(args: &MultiscatterArgs) -> Result<(), RunError> {
     let table = tally.table(result.photons);
 
     let case = case_properties(&scene);
+    let model = small_angle_curves(&scene, &table);
     let summary = serde_json::json!({
         "scene": scene.name,
         "scene_hash": scene.hash,
@@ -112,12 +113,13 @@ fn run_inner(args: &MultiscatterArgs) -> Result<(), RunError> {
         "fov_pixels": table.layout.fov_pixels,
         "cell_bins": table.layout.bins_per_cell,
         "cell_depth_m": cell_width_m(&table),
-        "ratio_at_depths": table.rows_at(&TABLE_DEPTHS_M),
+        "ratio_at_depths": table.rows_at(&TABLE_DEPTHS_M, model.as_deref()),
+        "small_angle_model": "double/single from the small-angle double-scattering approximation with the cloud's phase function (undique::multiscatter::SmallAngleDouble)",
         "files": { "csv": multiscatter::RATIO_CSV, "svg": multiscatter::RATIO_SVG },
     });
     let title = format!("{}: total / single scattering ({} photons)", scene.name, result.photons);
     let files = multiscatter::write_files(&out_dir, &table, &title, &summary)?;
-    print_report(&scene, &result, &table, &files);
+    print_report(&scene, &result, &table, model.as_deref(), &files);
     Ok(())
 }
 
@@ -141,12 +143,43 @@ fn case_properties(scene: &Scene) -> serde_json::Value {
     })
 }
 
+/// The small-angle double/single ratio for every field of view and cell,
+/// when the first cloud is uniform (the approximation assumes it).
+fn small_angle_curves(scene: &Scene, table: &RatioTable) -> Option<Vec<Vec<f64>>> {
+    let cloud = scene.clouds.iter().min_by(|a, b| a.z_start_m.total_cmp(&b.z_start_m))?;
+    if cloud.profile.shape != undique::scene::ProfileShape::Uniform {
+        return None;
+    }
+    let sigma = cloud.profile.coeffs_per_m[0];
+    let sigma_s = sigma * cloud.single_scattering_albedo;
+    let phase = undique::optics::phase::build(&cloud.phase);
+    let model = SmallAngleDouble::new(phase.as_ref(), false);
+    let l = &table.layout;
+    let curves = l
+        .fov_mrad
+        .iter()
+        .map(|f| {
+            (0..l.cells())
+                .map(|k| {
+                    if !l.cell_in_cloud(k) {
+                        return f64::NAN;
+                    }
+                    let from = l.cell_edges_range_m[k] - l.cloud_base_range_m;
+                    let to = l.cell_edges_range_m[k + 1] - l.cloud_base_range_m;
+                    model.cell_ratio(sigma, sigma_s, l.cloud_base_range_m, 1e-3 * f, from.max(0.0), to)
+                })
+                .collect()
+        })
+        .collect();
+    Some(curves)
+}
+
 fn cell_width_m(table: &RatioTable) -> f64 {
     let e = &table.layout.cell_edges_range_m;
     if e.len() >= 2 { e[1] - e[0] } else { 0.0 }
 }
 
-fn print_report(scene: &Scene, r: &engine::RenderResult, table: &RatioTable, files: &multiscatter::MultiscatterFiles) {
+fn print_report(scene: &Scene, r: &engine::RenderResult, table: &RatioTable, model: Option<&[Vec<f64>]>, files: &multiscatter::MultiscatterFiles) {
     println!("scene:       {} ({})", scene.name, scene.hash);
     println!("photons:     {} in {:.1} s on {} threads (semi-analytic)", r.photons, r.wall_s, r.threads);
     println!("cells:       {:.3} m of range each", cell_width_m(table));
@@ -164,6 +197,19 @@ fn print_report(scene: &Scene, r: &engine::RenderResult, table: &RatioTable, fil
             line.push_str(&format!(" {:>18}", format!("{:.3} ± {:.3}", e.value, e.stderr)));
         }
         println!("{line}");
+    }
+    if let Some(model) = model {
+        println!("double/single scattering: Monte Carlo (± standard error) | small-angle approximation:");
+        println!("{header}");
+        for &d in &TABLE_DEPTHS_M {
+            let Some(k) = table.layout.cell_ending_at(d) else { continue };
+            let mut line = format!("{:>10.1}", table.layout.cell_depth_m(k));
+            for (c, m) in table.fovs.iter().zip(model) {
+                let e = c.double_ratio[k];
+                line.push_str(&format!(" {:>18}", format!("{:.3}±{:.3}|{:.3}", e.value, e.stderr, m[k])));
+            }
+            println!("{line}");
+        }
     }
     println!("csv:         {}", files.csv.display());
     println!("plot:        {}", files.svg.display());

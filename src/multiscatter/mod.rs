@@ -9,11 +9,15 @@
 //! squares and cross products. [`FovTally::table`] turns them into estimates
 //! with standard errors; the ratio's error follows from the delta method with
 //! the S–T covariance, which matters because S and T share every
-//! single-scattering contribution. `write_files` writes the CSV, SVG and
-//! JSON outputs of `undique multiscatter` (docs/multiple-scattering.md).
+//! single-scattering contribution. The doubly scattered energy D is kept
+//! the same way, for comparison with the small-angle double-scattering
+//! approximation of [`SmallAngleDouble`]. `write_files` writes the CSV, SVG
+//! and JSON outputs of `undique multiscatter` (docs/multiple-scattering.md).
 
+mod small_angle;
 mod svg;
 
+pub use small_angle::SmallAngleDouble;
 pub use svg::ratio_plot_svg;
 
 use crate::engine::estimator::Detection;
@@ -174,8 +178,8 @@ pub struct FovTally {
     /// Innermost field of view holding each pixel (they are nested), or OUTSIDE.
     ring_of_pixel: Vec<u8>,
     cells: usize,
-    /// This history's energy per (ring, cell): single, total.
-    current: Vec<[f64; 2]>,
+    /// This history's energy per (ring, cell): single, double, total.
+    current: Vec<[f64; 3]>,
     touched: Vec<u32>,
     is_touched: Vec<bool>,
     /// Sums per (field of view, cell), row-major by field of view.
@@ -183,6 +187,8 @@ pub struct FovTally {
     /// Per (field of view k, cell): S inside field k and T in its outermost
     /// ring alone (between fields k − 1 and k), see `ring_excess`.
     ring_sums: Vec<PairTally>,
+    /// Per (field of view, cell): S and the double-scattering energy D.
+    double_sums: Vec<PairTally>,
 }
 
 impl FovTally {
@@ -273,11 +279,12 @@ impl FovTally {
             pixels: n,
             ring_of_pixel,
             cells,
-            current: vec![[0.0; 2]; fovs.len() * cells],
+            current: vec![[0.0; 3]; fovs.len() * cells],
             touched: Vec::new(),
             is_touched: vec![false; cells],
             sums: vec![PairTally::default(); fovs.len() * cells],
             ring_sums: vec![PairTally::default(); fovs.len() * cells],
+            double_sums: vec![PairTally::default(); fovs.len() * cells],
         })
     }
 
@@ -300,18 +307,25 @@ impl FovTally {
         self.ring_sums[fov * self.cells + cell]
     }
 
+    /// Sums of S (in `single`) and of the doubly scattered energy D (in
+    /// `total`) of field `fov` and cell `cell`: their "ratio" is D/S.
+    pub fn double_sums(&self, fov: usize, cell: usize) -> PairTally {
+        self.double_sums[fov * self.cells + cell]
+    }
+
     /// Estimates for every field of view and cell, over `histories` photons.
     pub fn table(&self, histories: u64) -> RatioTable {
         let fovs = (0..self.layout.fov_mrad.len())
             .map(|f| {
-                let (mut single, mut total, mut ratio) = (Vec::new(), Vec::new(), Vec::new());
+                let (mut single, mut total, mut ratio, mut double) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
                 for c in 0..self.cells {
                     let (s, t, r) = self.sums(f, c).estimates(histories);
                     single.push(s);
                     total.push(t);
                     ratio.push(r);
+                    double.push(self.double_sums(f, c).estimates(histories).2);
                 }
-                FovCurves { single_j: single, total_j: total, ratio }
+                FovCurves { single_j: single, total_j: total, ratio, double_ratio: double }
             })
             .collect();
         RatioTable { layout: self.layout.clone(), histories, fovs }
@@ -326,10 +340,12 @@ impl OutputSink for FovTally {
             return;
         }
         let slot = &mut self.current[ring as usize * self.cells + cell];
-        if d.order == 1 {
-            slot[0] += d.stokes_j[0];
+        match d.order {
+            1 => slot[0] += d.stokes_j[0],
+            2 => slot[1] += d.stokes_j[0],
+            _ => {}
         }
-        slot[1] += d.stokes_j[0];
+        slot[2] += d.stokes_j[0];
         if !self.is_touched[cell] {
             self.is_touched[cell] = true;
             self.touched.push(cell as u32);
@@ -341,15 +357,17 @@ impl OutputSink for FovTally {
         for &cell in &self.touched {
             let cell = cell as usize;
             // The fields of view are nested: field k holds rings 0..=k.
-            let (mut s, mut t) = (0.0, 0.0);
+            let (mut s, mut d, mut t) = (0.0, 0.0, 0.0);
             for k in 0..rings {
                 let i = k * self.cells + cell;
-                let [ring_s, ring_t] = std::mem::take(&mut self.current[i]);
+                let [ring_s, ring_d, ring_t] = std::mem::take(&mut self.current[i]);
                 s += ring_s;
+                d += ring_d;
                 t += ring_t;
                 if s != 0.0 || t != 0.0 {
                     self.sums[i].add(s, t);
                     self.ring_sums[i].add(s, ring_t);
+                    self.double_sums[i].add(s, d);
                 }
             }
             self.is_touched[cell] = false;
@@ -371,6 +389,8 @@ pub struct FovCurves {
     pub total_j: Vec<Estimate>,
     /// Total over single; NaN where there is no single scattering.
     pub ratio: Vec<Estimate>,
+    /// Double (order 2) over single scattering.
+    pub double_ratio: Vec<Estimate>,
 }
 
 /// The result: curves for every field of view over the range cells.
@@ -410,8 +430,9 @@ impl RatioTable {
     }
 
     /// The ratio of each field of view in the in-cloud cells that end nearest
-    /// to each of `depths_m`, as JSON rows.
-    pub fn rows_at(&self, depths_m: &[f64]) -> Vec<serde_json::Value> {
+    /// to each of `depths_m`, as JSON rows; `model[f][cell]`, when given, is a
+    /// model's double/single ratio to list next to the Monte Carlo one.
+    pub fn rows_at(&self, depths_m: &[f64], model: Option<&[Vec<f64>]>) -> Vec<serde_json::Value> {
         let mut rows = Vec::new();
         for &d in depths_m {
             let Some(k) = self.layout.cell_ending_at(d) else { continue };
@@ -420,11 +441,16 @@ impl RatioTable {
                 .fov_mrad
                 .iter()
                 .zip(&self.fovs)
-                .map(|(f, c)| {
+                .enumerate()
+                .map(|(i, (f, c))| {
+                    let model_value = model.and_then(|m| m.get(i)).and_then(|m| m.get(k)).copied().unwrap_or(f64::NAN);
                     serde_json::json!({
                         "fov_mrad": f,
                         "ratio": json_number(c.ratio[k].value),
                         "ratio_stderr": json_number(c.ratio[k].stderr),
+                        "double_ratio": json_number(c.double_ratio[k].value),
+                        "double_ratio_stderr": json_number(c.double_ratio[k].stderr),
+                        "small_angle_double_ratio": json_number(model_value),
                         "single_j": c.single_j[k].value,
                         "total_j": c.total_j[k].value,
                         "total_effective_events": c.total_j[k].effective_events(),

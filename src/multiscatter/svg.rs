@@ -1,6 +1,7 @@
 //! The ratio plot of `undique multiscatter` as a hand-written SVG: total over
 //! single scattering versus penetration depth, one curve per field of view,
-//! with ±1σ error bars. SVG is plain text, so no plotting crate is needed.
+//! with ±1σ error bars, on a log axis when the ratios span more than a
+//! decade. SVG is plain text, so no plotting crate is needed.
 
 use super::RatioTable;
 use std::fmt::Write;
@@ -56,16 +57,39 @@ pub fn ratio_plot_svg(table: &RatioTable, title: &str) -> String {
             }
         }
     }
-    let pad = 0.05 * (y_hi - y_lo).max(0.1);
-    let y_ticks = ticks(y_lo - pad, y_hi + pad, 8);
-    let y_lo = y_ticks.first().copied().unwrap_or(y_lo).min(y_lo - pad);
-    let y_hi = y_ticks.last().copied().unwrap_or(y_hi).max(y_hi + pad);
+    // Ratios spanning more than a decade read better on a log axis.
+    let log_y = y_hi / y_lo.max(1e-12) > 8.0;
+    let (y_lo, y_hi, y_ticks) = if log_y {
+        let lo = 10f64.powf(y_lo.log10().floor());
+        let hi = y_hi * 1.15;
+        let mut t = Vec::new();
+        let mut decade = lo;
+        while decade <= hi {
+            for m in [1.0, 2.0, 5.0] {
+                let v = m * decade;
+                if v >= lo && v <= hi {
+                    t.push(v);
+                }
+            }
+            decade *= 10.0;
+        }
+        (lo, hi, t)
+    } else {
+        let pad = 0.05 * (y_hi - y_lo).max(0.1);
+        let t = ticks(y_lo - pad, y_hi + pad, 8);
+        let lo = t.first().copied().unwrap_or(y_lo).min(y_lo - pad);
+        let hi = t.last().copied().unwrap_or(y_hi).max(y_hi + pad);
+        (lo, hi, t)
+    };
     let x_ticks = ticks(x_lo, x_hi, 6);
 
     let plot_w = WIDTH - LEFT - RIGHT;
     let plot_h = HEIGHT - TOP - BOTTOM;
     let px = |x: f64| LEFT + (x - x_lo) / (x_hi - x_lo) * plot_w;
-    let py = |y: f64| TOP + (y_hi - y) / (y_hi - y_lo) * plot_h;
+    let py = |y: f64| {
+        let f = if log_y { (y.max(1e-3 * y_lo).ln() - y_lo.ln()) / (y_hi.ln() - y_lo.ln()) } else { (y - y_lo) / (y_hi - y_lo) };
+        TOP + (1.0 - f) * plot_h
+    };
 
     let mut s = String::new();
     let _ = writeln!(s, r#"<?xml version="1.0" encoding="UTF-8"?>"#);
@@ -98,9 +122,10 @@ pub fn ratio_plot_svg(table: &RatioTable, title: &str) -> String {
     let _ = writeln!(s, r#"<text x="{:.2}" y="{:.2}" text-anchor="middle">penetration depth into the cloud (m)</text>"#, LEFT + 0.5 * plot_w, HEIGHT - 22.0);
     let _ = writeln!(
         s,
-        r#"<text x="22" y="{:.2}" text-anchor="middle" transform="rotate(-90 22 {:.2})">total / single-scattering return</text>"#,
+        r#"<text x="22" y="{:.2}" text-anchor="middle" transform="rotate(-90 22 {:.2})">total / single-scattering return{}</text>"#,
         TOP + 0.5 * plot_h,
-        TOP + 0.5 * plot_h
+        TOP + 0.5 * plot_h,
+        if log_y { " (log scale)" } else { "" }
     );
 
     // Curves with error bars, clipped to the frame.
