@@ -5,19 +5,23 @@
 //!   the single-scattering lidar equation P1 ∝ β_π exp(−2σ(z − z_base))/z²
 //!   bin by bin, with β_π = σ_s F11(180°) from the cloud's Mie phase matrix;
 //! * the ratio of total to single scattering starts at 1 at the cloud base
-//!   and grows with penetration depth and with the field of view.
+//!   and grows with penetration depth and with the field of view;
+//! * in the first 60 m the doubly scattered return matches the small-angle
+//!   double-scattering approximation (the second-order term of the
+//!   Eloranta-type models), evaluated with the same phase function.
 //!
-//! No comparison with a published number is made here: none could be
+//! No comparison with a published number is made: none could be
 //! established well enough to test against (docs/multiple-scattering.md).
 //! One semi-analytic render (fixed seed) feeds all checks; tolerances come
-//! from the estimator's standard errors, at most 4σ.
+//! from the estimator's standard errors, at most 4σ (plus, for the
+//! approximation, an allowance for what it neglects).
 
 mod common;
 use std::f64::consts::PI;
 use std::process::Command;
 use std::sync::OnceLock;
 use undique::engine::{render_with, ApertureSampling, Mode, RenderOptions};
-use undique::multiscatter::{Estimate, FovTally, MultiscatterError, RatioTable};
+use undique::multiscatter::{Estimate, FovTally, MultiscatterError, RatioTable, SmallAngleDouble};
 use undique::optics::phase;
 use undique::scene::{Emitter, PulseShape, Scene};
 
@@ -193,6 +197,39 @@ fn ratio_starts_at_one_and_grows_with_depth_and_field_of_view() {
             assert!(excess.value / excess.stderr > 4.0, "ring {}-{} mrad: excess {excess:?} not significant", FOVS_MRAD[f - 1], FOVS_MRAD[f]);
         }
     }
+}
+
+#[test]
+fn double_scattering_matches_the_small_angle_approximation_near_the_base() {
+    let run = run();
+    let coarse = &run.coarse;
+    let cloud = &run.scene.clouds[0];
+    let sigma = cloud.profile.coeffs_per_m[0];
+    let model = SmallAngleDouble::new(phase::build(&cloud.phase).as_ref(), false);
+    let l = &coarse.layout;
+    let mut checked = 0;
+    for k in coarse.cloud_cells() {
+        let (from, to) = (l.cell_edges_range_m[k] - l.cloud_base_range_m, l.cell_edges_range_m[k + 1] - l.cloud_base_range_m);
+        if to > 61.0 {
+            // Deeper in, the return-path forward scatterings that the local
+            // estimate scores with the full forward peak make the Monte Carlo
+            // error heavy-tailed (see docs/multiple-scattering.md).
+            continue;
+        }
+        for (f, fov) in FOVS_MRAD.iter().enumerate() {
+            let mc = coarse.fovs[f].double_ratio[k];
+            assert!(mc.effective_events() >= 30.0, "{fov} mrad at {from}-{to} m: too few effective events");
+            let expected = model.cell_ratio(sigma, sigma * cloud.single_scattering_albedo, l.cloud_base_range_m, 1e-3 * fov, from.max(0.0), to);
+            // The approximation neglects the beam's and the aperture's widths
+            // (0.05 mrad each, a tenth of the narrowest field) and path-length
+            // differences: 10 % of its value, on top of the Monte Carlo's 4σ.
+            let allowed = 4.0 * mc.stderr + 0.10 * expected;
+            eprintln!("{fov} mrad, {from:.0}-{to:.0} m: double/single {:.4} ± {:.4}, small-angle approximation {expected:.4}", mc.value, mc.stderr);
+            assert!((mc.value - expected).abs() <= allowed, "{fov} mrad, {from:.0}-{to:.0} m: Monte Carlo {mc:?} vs approximation {expected:.4} (allowed {allowed:.4})");
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 8, "two 30 m cells times four fields");
 }
 
 #[test]
