@@ -419,7 +419,8 @@ impl RatioTable {
         }
         out.push('\n');
         for k in self.cloud_cells() {
-            out.push_str(&format!("{}", self.layout.cell_depth_m(k)));
+            // 0.1 mm is far below any cell; it hides float noise of the time-to-range conversion.
+            out.push_str(&format!("{:.4}", self.layout.cell_depth_m(k)));
             for c in &self.fovs {
                 let r = c.ratio[k];
                 out.push_str(&format!(",{:e},{:e},{},{}", c.single_j[k].value, c.total_j[k].value, finite_or_empty(r.value), finite_or_empty(r.stderr)));

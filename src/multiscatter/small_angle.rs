@@ -19,7 +19,7 @@
 //!
 //! the form of the second-order term of the small-angle models (Eloranta
 //! 1998), with the near-backscatter shape of the phase function kept
-//! (Hogan 2008 stresses it for droplets; `flat_backscatter` drops it). Beam
+//! (Hogan 2008 shows how to include it; `flat_backscatter` drops it). Beam
 //! divergence and aperture size are neglected against the footprint, and
 //! angles are capped at 90°, where the approximation has long failed anyway.
 
