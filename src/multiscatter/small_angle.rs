@@ -126,17 +126,31 @@ mod tests {
         let c = SmallAngleDouble::new(p.as_ref(), false);
         for theta in [0.01, 0.3, 1.2] {
             let exact = 0.5 * (1.0 - f64::cos(theta));
-            assert!((c.captured(theta) - exact).abs() < 1e-6 * exact.max(1e-4), "{theta}: {} vs {exact}", c.captured(theta));
+            // Linear interpolation on the log grid: ~2e-5 relative.
+            assert!((c.captured(theta) - exact).abs() < 1e-4 * exact, "{theta}: {} vs {exact}", c.captured(theta));
         }
         assert!((c.captured(2.0) - 0.5).abs() < 1e-9);
     }
 
     #[test]
-    fn wide_field_isotropic_ratio_grows_like_the_captured_hemisphere() {
-        // With a huge field every forward scattering is caught: P2/P1 → 2·σ_s·z·C(π/2) = σ_s·z.
+    fn isotropic_ratio_matches_an_independent_quadrature() {
+        // Isotropic scattering has C(θ) = (1 − cos θ)/2 and cos(atan(a/u)) =
+        // u/√(a² + u²): P2/P1 by a plain midpoint rule, angles from 0.04 rad to π/2.
         let p = build(&PhaseSpec::Isotropic);
         let c = SmallAngleDouble::new(p.as_ref(), true);
-        let r = c.ratio_at(0.01, 1000.0, 1.0, 50.0);
-        assert!((r - 0.5).abs() < 2e-3, "{r}");
+        let (sigma_s, r0, rho, z) = (0.01, 1000.0, 0.002, 50.0);
+        let steps = 200_000;
+        let du = z / steps as f64;
+        let expected: f64 = (0..steps)
+            .map(|i| {
+                let u = (i as f64 + 0.5) * du;
+                let (a_out, a_ret) = (rho * (r0 + z), rho * (r0 + z - u));
+                0.5 * (1.0 - u / a_out.hypot(u)) + 0.5 * (1.0 - u / a_ret.hypot(u))
+            })
+            .sum::<f64>()
+            * sigma_s
+            * du;
+        let r = c.ratio_at(sigma_s, r0, rho, z);
+        assert!((r - expected).abs() < 1e-4 * expected, "{r} vs {expected}");
     }
 }
