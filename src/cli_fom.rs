@@ -45,9 +45,9 @@ pub fn fog_scene(tau: f64) -> Result<Scene, SceneError> {
     Ok(sc)
 }
 
-pub fn run(photons: u64, json: bool) -> Result<(), FomError> {
+pub fn run(photons: u64, optical_depths: &[f64], json: bool) -> Result<(), FomError> {
     let mut rows = Vec::new();
-    for tau in [1.0, 3.0, 5.0] {
+    for &tau in optical_depths {
         let sc = fog_scene(tau)?;
         let (sa, sa_result) = fom::measure(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), photons, 1, 0.1)?;
         // Direct mode almost never reaches a 0.1 m aperture at 100 m, so its

@@ -84,6 +84,17 @@ struct BenchArgs {
     /// `--photons` photons per run.
     #[arg(long)]
     fom: bool,
+
+    /// With `--fom`: the optical depths to measure (comma-separated, > 0).
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0, 3.0, 5.0], value_parser = positive_f64)]
+    optical_depths: Vec<f64>,
+}
+
+fn positive_f64(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(x),
+        _ => Err(format!("`{s}` is not a finite number > 0")),
+    }
 }
 
 /// The benchmark scene, embedded so that `undique bench` runs anywhere.
@@ -277,7 +288,7 @@ fn run_bench(args: BenchArgs) -> Result<(), CliError> {
         return Ok(());
     }
     if args.fom {
-        return cli_fom::run(args.photons, args.json).map_err(|e| match e {
+        return cli_fom::run(args.photons, &args.optical_depths, args.json).map_err(|e| match e {
             cli_fom::FomError::Scene(e) => CliError::Scene(e),
             cli_fom::FomError::Engine(e) => CliError::Engine(e),
         });
