@@ -13,6 +13,12 @@
 //! no interaction at all (a source seen directly) is scored as in direct
 //! mode. Photons that cross the aperture after an interaction end there
 //! unscored: the estimates at their earlier interactions already count them.
+//!
+//! With variance reduction on (`[variance_reduction] surface_estimate`), each
+//! scattering also gets a double local estimate through a surface point the
+//! camera sees (Marchuk et al.'s double local estimate, here with the point
+//! drawn from the camera side), which replaces the reflection estimate of
+//! photons that fly from a scattering straight to such a point.
 
 use super::aperture::{self, ApertureSample};
 use super::estimator::{Estimator, HistorySink, Interaction};
@@ -127,6 +133,10 @@ impl SemiAnalytic {
         let p_omega = len * len * len / (4.0 * t * t);
         let reach_m = (world.max_time_s - photon.time_s) * world.speed_m_per_s;
         let Some(hit) = world.geometry.intersect(cam.position, omega, reach_m) else { return };
+        let surface = world.geometry.surface(hit.surface);
+        if surface.albedo <= 0.0 {
+            return; // a black surface sends nothing on
+        }
         let s = cam.position + omega * hit.distance_m;
         let n = if hit.normal.dot(omega) > 0.0 { -hit.normal } else { hit.normal };
         let a = photon.position;
@@ -147,7 +157,6 @@ impl SemiAnalytic {
         let tau = world.medium.optical_depth(a, u, dist);
         let p_area = p_omega * (-n.dot(omega)) / (hit.distance_m * hit.distance_m);
         let at_s_j = intensity * (-tau).exp() * cos_s / (dist * dist * p_area);
-        let surface = world.geometry.surface(hit.surface);
         let mut rng = DynUniform(rng);
         let Some(sample) = aperture::uniform_area(cam, s, &mut rng) else { return };
         let cos_out = n.dot(sample.direction);

@@ -17,6 +17,10 @@
 //!   estimator), which is at most 1/(1 − q).
 //! * **Weight window**: Russian roulette below `roulette_below` (survivors
 //!   get `survival_weight`), splitting into equal copies above `split_above`.
+//!
+//! The double local estimate through camera-visible surface points, the
+//! other technique of this mode, belongs to the estimator
+//! (`local_estimate::SemiAnalytic::via_surface`).
 
 use super::source::Uniform;
 use crate::scene::{ForcedCollision, VarianceReduction};
