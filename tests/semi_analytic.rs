@@ -252,3 +252,48 @@ fn surface_estimate_agrees_with_the_plain_local_estimate() {
     let per_order = |r: &RenderResult| r.received_by_order.iter().map(|o| o[0]).collect::<Vec<_>>();
     compare("surface estimate orders", &per_order(&a), a.photons, &per_order(&b), b.photons);
 }
+
+/// A thin fog well in front of a bright background, no targets: most of
+/// the first-order light goes scattering → background → receiver, the path
+/// the double local estimate takes over, so a bias there shows.
+#[test]
+fn surface_estimate_agrees_where_it_carries_most_of_the_light() {
+    let base = r#"
+[range]
+start_m = 0.0
+background_m = 3.0
+[background]
+albedo = 1.0
+[[source]]
+kind = "beam"
+wavelength_nm = 532.0
+pulse_energy_j = 1e-3
+pulse = { shape = "gaussian", fwhm_ns = 0.5 }
+divergence_mrad = 220.0
+[camera]
+aperture_diameter_m = 0.4
+focal_length_mm = 100.0
+focus_distance_m = 3.0
+pixels = 16
+fov_mrad = 200.0
+[[cloud]]
+start_m = 0.5
+end_m = 1.5
+profile = "uniform"
+optical_depth = 0.5
+phase = { kind = "henyey_greenstein", g = 0.6 }
+[output]
+time_start_ns = 0.0
+time_bin_ns = 0.5
+time_span_ns = 30.0
+"#;
+    let on = scene(&format!("{base}[variance_reduction]\nsurface_estimate = true\n"));
+    let off = scene(&format!("{base}[variance_reduction]\nsurface_estimate = false\n"));
+    let mode = Mode::SemiAnalytic(ApertureSampling::Auto);
+    let (a, a_regions) = run_mode(&off, mode, 3_000_000, 21);
+    let (b, b_regions) = run_mode(&on, mode, 3_000_000, 22);
+    assert!(compare("thin fog bins", &a.waveform_total, a.photons, &b.waveform_total, b.photons) >= 10);
+    assert!(compare("thin fog regions", &a_regions.tallies, a.photons, &b_regions.tallies, b.photons) >= 10);
+    let per_order = |r: &RenderResult| r.received_by_order.iter().map(|o| o[0]).collect::<Vec<_>>();
+    compare("thin fog orders", &per_order(&a), a.photons, &per_order(&b), b.photons);
+}

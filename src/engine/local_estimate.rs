@@ -17,8 +17,9 @@
 //! With variance reduction on (`[variance_reduction] surface_estimate`), each
 //! scattering also gets a double local estimate through a surface point the
 //! camera sees (Marchuk et al.'s double local estimate, here with the point
-//! drawn from the camera side), which replaces the reflection estimate of
-//! photons that fly from a scattering straight to such a point.
+//! drawn from the camera side). Light that flies from a scattering straight
+//! to such a point is shared between it and the photon's own reflection
+//! estimate by the balance heuristic.
 
 use super::aperture::{self, ApertureSample};
 use super::estimator::{Estimator, HistorySink, Interaction};
@@ -104,18 +105,47 @@ impl SemiAnalytic {
     /// p_ω·cos θ_c/r_c²), the scattered light that would reach s unscattered
     /// is weighted by F·e^−τ·cos θ_s/r², and s's reflection estimate sends
     /// it into the aperture. Photons that really fly from a scattering to a
-    /// point this sampler can draw (`camera_sees_first`) skip their own
-    /// reflection estimate, so every path is counted once.
+    /// point this sampler can draw (`camera_sees_first`) share their own
+    /// reflection estimate with it (`camera_share`), so every path counts once.
     fn surface_estimate(&self, world: &World, photon: &Photon, layer: usize, rng: &mut dyn Uniform, sink: &mut HistorySink) {
         let d = photon.direction;
         let plane_normal = d.cross(photon.reference);
         let l = &world.medium.layers[layer];
         let intensity_j_per_sr = |u: DVec3| {
-            let phi = u.dot(plane_normal).atan2(u.dot(photon.reference));
+            let (cp, sp) = stokes::azimuth_cs(u, photon.reference, plane_normal);
             let f = l.phase.matrix(d.dot(u).clamp(-1.0, 1.0));
-            photon.weight_j * l.single_scattering_albedo * f.apply(stokes::rotate_reference(photon.stokes, phi))[0]
+            photon.weight_j * l.single_scattering_albedo * f.apply(stokes::rotate_reference_cs(photon.stokes, cp, sp))[0]
         };
-        self.via_surface(world, photon, intensity_j_per_sr, photon.scatterings + 1, rng, sink);
+        let share = |s: DVec3, n: DVec3| self.camera_share(world, photon.position, d, layer, s, n);
+        self.via_surface(world, photon, intensity_j_per_sr, share, photon.scatterings + 1, rng, sink);
+    }
+
+    /// The balance-heuristic share of the camera-side sampler for light
+    /// going from a scattering at `a` (photon arriving along `d`, in
+    /// `layer`) straight to surface point `s` (normal `n`, camera side):
+    /// p_cam/(p_cam + p_nat) in area measure, with p_cam = p_ω·cos θ_c/r_c²
+    /// and p_nat = F11·cos θ_s/r², the density with which the photon itself
+    /// flies there. The weights only need to sum to one for each path, so
+    /// F11 stands in for the polarized density.
+    fn camera_share(&self, world: &World, a: DVec3, d: DVec3, layer: usize, s: DVec3, n: DVec3) -> f64 {
+        let to_s = s - a;
+        let dist2 = to_s.length_squared();
+        let u = to_s / dist2.sqrt();
+        let f11 = world.medium.layers[layer].phase.matrix(d.dot(u).clamp(-1.0, 1.0)).f11;
+        let p_nat = f11 * (-n.dot(u)).max(0.0) / dist2;
+        let cam = world.camera;
+        let rel = s - cam.position;
+        let r2 = rel.length_squared();
+        let omega = rel / r2.sqrt();
+        let depth = omega.dot(cam.forward);
+        let t = self.tangent_half_width;
+        let p_omega = 1.0 / (depth * depth * depth * 4.0 * t * t);
+        let p_cam = p_omega * (-n.dot(omega)).max(0.0) / r2;
+        if p_cam + p_nat > 0.0 {
+            p_cam / (p_cam + p_nat)
+        } else {
+            0.0
+        }
     }
 
     /// Light leaving `photon.position` with `intensity_j_per_sr(u)` toward
@@ -123,7 +153,17 @@ impl SemiAnalytic {
     /// the lens centre through a uniform point of the detector's tangent
     /// rectangle (area density p_ω·cos θ_c/r_c²), and reflected by s into
     /// the aperture: the double local estimate.
-    fn via_surface(&self, world: &World, photon: &Photon, intensity_j_per_sr: impl FnOnce(DVec3) -> f64, order: u32, rng: &mut dyn Uniform, sink: &mut HistorySink) {
+    #[allow(clippy::too_many_arguments)]
+    fn via_surface(
+        &self,
+        world: &World,
+        photon: &Photon,
+        intensity_j_per_sr: impl FnOnce(DVec3) -> f64,
+        share: impl FnOnce(DVec3, DVec3) -> f64,
+        order: u32,
+        rng: &mut dyn Uniform,
+        sink: &mut HistorySink,
+    ) {
         let cam = world.camera;
         let t = self.tangent_half_width;
         let (x, y) = (t * (2.0 * rng.uniform() - 1.0), t * (2.0 * rng.uniform() - 1.0));
@@ -166,7 +206,7 @@ impl SemiAnalytic {
         let brdf_cos = match surface.brdf {
             Brdf::Lambertian => cos_out / PI,
         };
-        let energy = at_s_j * surface.albedo * brdf_cos * sample.inv_pdf_sr;
+        let energy = share(s, n) * at_s_j * surface.albedo * brdf_cos * sample.inv_pdf_sr;
         let at_surface = Photon { position: s, time_s: photon.time_s + dist / world.speed_m_per_s, ..*photon };
         let m = stokes::any_perpendicular(sample.direction);
         self.score(world, &at_surface, &sample, [1.0, 0.0, 0.0, 0.0], m, energy, order, sink);
@@ -237,10 +277,14 @@ impl Estimator for SemiAnalytic {
         if !self.in_view(world, a) {
             return;
         }
-        // The surface estimate at the last scattering already counted light
-        // that flies straight from there to here.
-        if surface_estimates && photon.after_scatter && matches!(event, Interaction::Reflect { .. }) && self.camera_sees_first(world, a) {
-            return;
+        // Light that flies straight here from the last scattering is shared
+        // with the surface estimate made there (balance heuristic).
+        let mut natural_share = 1.0;
+        if let (true, true, Interaction::Reflect { normal, .. }) = (surface_estimates, photon.after_scatter, event) {
+            if self.camera_sees_first(world, a) {
+                let (from, along, layer) = photon.last_scatter;
+                natural_share = 1.0 - self.camera_share(world, from, along, layer as usize, a, normal);
+            }
         }
         match event {
             Interaction::Scatter { layer } => {
@@ -250,11 +294,10 @@ impl Estimator for SemiAnalytic {
                 // Scattering plane rotation, then the phase matrix (in sr⁻¹).
                 let w = sample.direction;
                 let n = d.cross(photon.reference);
-                let phi = w.dot(n).atan2(w.dot(photon.reference));
+                let (cp, sp) = stokes::azimuth_cs(w, photon.reference, n);
                 let mu = d.dot(w).clamp(-1.0, 1.0);
                 let f = l.phase.matrix(mu);
-                let s = f.apply(stokes::rotate_reference(photon.stokes, phi));
-                let (sp, cp) = phi.sin_cos();
+                let s = f.apply(stokes::rotate_reference_cs(photon.stokes, cp, sp));
                 let m_plane = photon.reference * cp + n * sp;
                 let sin_t = (1.0 - mu * mu).max(0.0).sqrt();
                 let m_new = stokes::perpendicular_part(m_plane * mu - d * sin_t, w);
@@ -271,7 +314,7 @@ impl Estimator for SemiAnalytic {
                 let brdf_cos = match surface.brdf {
                     Brdf::Lambertian => cos_out / PI,
                 };
-                let energy = photon.weight_j * surface.albedo * brdf_cos * sample.inv_pdf_sr;
+                let energy = natural_share * photon.weight_j * surface.albedo * brdf_cos * sample.inv_pdf_sr;
                 let m = stokes::any_perpendicular(sample.direction);
                 self.score(world, photon, &sample, [1.0, 0.0, 0.0, 0.0], m, energy, photon.scatterings, sink);
             }

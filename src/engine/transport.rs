@@ -31,8 +31,11 @@ pub struct Photon {
     pub scatterings: u32,
     /// Scatterings and surface reflections so far.
     pub interactions: u32,
-    /// The last interaction was a volume scattering (not a reflection).
+    /// The last interaction was a volume scattering (not a reflection) ...
     pub after_scatter: bool,
+    /// ... at this point, of a photon arriving along this direction, in
+    /// this cloud layer (for the double local estimate's sampling weights).
+    pub last_scatter: (DVec3, DVec3, u32),
 }
 
 /// Everything a history needs, built once per render.
@@ -92,6 +95,7 @@ pub fn run_history(
         scatterings: 0,
         interactions: 0,
         after_scatter: false,
+        last_scatter: (DVec3::ZERO, DVec3::Z, 0),
     };
     budget.launched_j += photon.weight_j;
     stack.clear();
@@ -152,6 +156,7 @@ fn run_branch(
                 estimator.on_interaction(world, &photon, Interaction::Scatter { layer }, rng, sink);
                 photon.interactions += 1;
                 photon.after_scatter = true;
+                photon.last_scatter = (photon.position, photon.direction, layer as u32);
                 let layer = &world.medium.layers[layer];
                 match world.window {
                     None => {
@@ -337,7 +342,8 @@ pub fn scatter(photon: &mut Photon, phase: &dyn crate::optics::phase::PhaseFunct
     let mu = phase.sample_cos_theta(rng.uniform());
     let f = phase.matrix(mu);
     let phi = sample_azimuth(&f, photon.stokes, || rng.uniform());
-    turn(photon, &f, mu, phi)
+    let (sp, cp) = phi.sin_cos();
+    turn(photon, &f, mu, cp, sp)
 }
 
 /// Scatters the photon into the given direction `w`; returns the density
@@ -345,15 +351,15 @@ pub fn scatter(photon: &mut Photon, phase: &dyn crate::optics::phase::PhaseFunct
 pub fn scatter_into(photon: &mut Photon, phase: &dyn crate::optics::phase::PhaseFunction, w: DVec3) -> f64 {
     let d = photon.direction;
     let n = d.cross(photon.reference);
-    let phi = w.dot(n).atan2(w.dot(photon.reference));
+    let (cp, sp) = stokes::azimuth_cs(w, photon.reference, n);
     let mu = d.dot(w).clamp(-1.0, 1.0);
-    turn(photon, &phase.matrix(mu), mu, phi)
+    turn(photon, &phase.matrix(mu), mu, cp, sp)
 }
 
 /// S′ = F·L(φ)·S, the new direction at (θ, φ) and the reference frame in
 /// the scattering plane; returns I′.
-fn turn(photon: &mut Photon, f: &crate::optics::phase::PhaseMatrix, mu: f64, phi: f64) -> f64 {
-    let rotated = stokes::rotate_reference(photon.stokes, phi);
+fn turn(photon: &mut Photon, f: &crate::optics::phase::PhaseMatrix, mu: f64, cp: f64, sp: f64) -> f64 {
+    let rotated = stokes::rotate_reference_cs(photon.stokes, cp, sp);
     let scattered = f.apply(rotated);
     photon.stokes = if scattered[0] > 0.0 {
         scattered.map(|x| x / scattered[0])
@@ -362,7 +368,6 @@ fn turn(photon: &mut Photon, f: &crate::optics::phase::PhaseMatrix, mu: f64, phi
     };
     let d = photon.direction;
     let n = d.cross(photon.reference);
-    let (sp, cp) = phi.sin_cos();
     let m_plane = photon.reference * cp + n * sp;
     let sin_t = (1.0 - mu * mu).max(0.0).sqrt();
     let new_dir = (d * mu + m_plane * sin_t).normalize();
@@ -407,6 +412,7 @@ mod tests {
                 scatterings: 0,
                 interactions: 0,
                 after_scatter: false,
+                last_scatter: (DVec3::ZERO, DVec3::Z, 0),
             };
             for _ in 0..10_000 {
                 scatter(&mut p, phase.as_ref(), &mut rng);
@@ -438,6 +444,7 @@ mod tests {
                 scatterings: 0,
                 interactions: 0,
                 after_scatter: false,
+                last_scatter: (DVec3::ZERO, DVec3::Z, 0),
             };
             scatter(&mut p, phase.as_ref(), &mut rng);
             if p.direction.dot(DVec3::X).abs() < 0.02 {

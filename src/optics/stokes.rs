@@ -20,6 +20,29 @@ pub fn rotate_reference(s: Stokes, psi_rad: f64) -> Stokes {
     [s[0], s[1] * c2 + s[2] * s2, -s[1] * s2 + s[2] * c2, s[3]]
 }
 
+/// `rotate_reference` for an angle given by its cosine and sine: the
+/// double-angle terms need no trigonometric call.
+#[inline]
+pub fn rotate_reference_cs(s: Stokes, cos_psi: f64, sin_psi: f64) -> Stokes {
+    let c2 = cos_psi * cos_psi - sin_psi * sin_psi;
+    let s2 = 2.0 * sin_psi * cos_psi;
+    [s[0], s[1] * c2 + s[2] * s2, -s[1] * s2 + s[2] * c2, s[3]]
+}
+
+/// (cos ψ, sin ψ) of the azimuth of `w` about `d`, measured from the
+/// reference `m` toward `n = d × m`: the angle `atan2(w·n, w·m)` without
+/// computing it. A `w` along `d` gives ψ = 0.
+#[inline]
+pub fn azimuth_cs(w: DVec3, m: DVec3, n: DVec3) -> (f64, f64) {
+    let (x, y) = (w.dot(m), w.dot(n));
+    let r = (x * x + y * y).sqrt();
+    if r > 0.0 {
+        (x / r, y / r)
+    } else {
+        (1.0, 0.0)
+    }
+}
+
 /// Angle ψ by which the reference `m` of a photon moving along `d` must turn
 /// (toward `d × m`) to coincide with `target ⊥ d` (up to sign, which Stokes
 /// vectors do not see).
@@ -107,6 +130,25 @@ pub fn degree_of_polarization(s: Stokes) -> f64 {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn rotation_from_cosine_and_sine_matches_the_angle_form() {
+        let d = DVec3::new(0.3, -0.2, 0.9).normalize();
+        let m = perpendicular_part(DVec3::X, d);
+        let n = d.cross(m);
+        for k in 0..50 {
+            let psi = -3.1 + 0.125 * k as f64;
+            let w = (d * 0.4 + (m * psi.cos() + n * psi.sin()) * 0.9).normalize();
+            let (c, s) = azimuth_cs(w, m, n);
+            assert!((c - psi.cos()).abs() < 1e-12 && (s - psi.sin()).abs() < 1e-12, "{psi}");
+            let st = [1.0, 0.3, -0.5, 0.2];
+            let a = rotate_reference(st, psi);
+            let b = rotate_reference_cs(st, c, s);
+            assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-12));
+        }
+        assert_eq!(azimuth_cs(d, m, n), (1.0, 0.0));
+    }
+
     use super::*;
 
     fn close(a: f64, b: f64) -> bool {
