@@ -280,13 +280,7 @@ mod tests {
     use crate::optics::phase::{build, PhaseFunction};
     use crate::scene::{Analyzer, Camera, Gate, PhaseSpec};
 
-    struct Lcg(u64);
-    impl Uniform for Lcg {
-        fn uniform(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    use crate::engine::source::test_rng::Lcg;
 
     fn camera(radius: f64) -> CameraModel {
         CameraModel::new(&Camera {

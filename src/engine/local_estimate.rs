@@ -27,7 +27,7 @@ use super::phase_lut::PhaseLut;
 use super::source::Uniform;
 use super::transport::{Photon, World};
 use crate::optics::stokes;
-use crate::scene::Brdf;
+use crate::scene::{Brdf, Surface};
 use glam::DVec3;
 use std::f64::consts::PI;
 
@@ -116,23 +116,27 @@ impl SemiAnalytic {
             let f = l.phase.matrix(d.dot(u).clamp(-1.0, 1.0));
             photon.weight_j * l.single_scattering_albedo * f.apply(stokes::rotate_reference_cs(photon.stokes, cp, sp))[0]
         };
-        let share = |s: DVec3, n: DVec3| self.camera_share(world, photon.position, d, layer, s, n);
-        self.via_surface(world, photon, intensity_j_per_sr, share, photon.scatterings + 1, rng, sink);
+        let natural_density = |s: DVec3, n: DVec3| self.natural_area_density(world, photon.position, d, layer, s, n);
+        self.via_surface(world, photon, intensity_j_per_sr, natural_density, photon.scatterings + 1, rng, sink);
     }
 
-    /// The balance-heuristic share of the camera-side sampler for light
-    /// going from a scattering at `a` (photon arriving along `d`, in
-    /// `layer`) straight to surface point `s` (normal `n`, camera side):
-    /// p_cam/(p_cam + p_nat) in area measure, with p_cam = p_ω·cos θ_c/r_c²
-    /// and p_nat = F11·cos θ_s/r², the density with which the photon itself
-    /// flies there. The weights only need to sum to one for each path, so
-    /// F11 stands in for the polarized density.
-    fn camera_share(&self, world: &World, a: DVec3, d: DVec3, layer: usize, s: DVec3, n: DVec3) -> f64 {
+    /// Area density (m⁻²) with which a photon scattered at `a` (arriving
+    /// along `d`, in `layer`) itself flies straight to surface point `s` of
+    /// normal `n`: F11·cos θ_s/r². It only weighs the two estimates of that
+    /// path against each other (the weights must just sum to one), so F11
+    /// stands in for the polarized density.
+    fn natural_area_density(&self, world: &World, a: DVec3, d: DVec3, layer: usize, s: DVec3, n: DVec3) -> f64 {
         let to_s = s - a;
         let dist2 = to_s.length_squared();
         let u = to_s / dist2.sqrt();
         let f11 = world.medium.layers[layer].phase.matrix(d.dot(u).clamp(-1.0, 1.0)).f11;
-        let p_nat = f11 * (-n.dot(u)).max(0.0) / dist2;
+        f11 * (-n.dot(u)).max(0.0) / dist2
+    }
+
+    /// Area density (m⁻²) with which `via_surface` draws surface point `s`
+    /// of normal `n` (camera side): p_ω·cos θ_c/r_c², where a uniform point
+    /// of the tangent rectangle (side 2t) gives p_ω = 1/(4t²·cos³ θ_off).
+    fn camera_area_density(&self, world: &World, s: DVec3, n: DVec3) -> f64 {
         let cam = world.camera;
         let rel = s - cam.position;
         let r2 = rel.length_squared();
@@ -140,12 +144,26 @@ impl SemiAnalytic {
         let depth = omega.dot(cam.forward);
         let t = self.tangent_half_width;
         let p_omega = 1.0 / (depth * depth * depth * 4.0 * t * t);
-        let p_cam = p_omega * (-n.dot(omega)).max(0.0) / r2;
-        if p_cam + p_nat > 0.0 {
-            p_cam / (p_cam + p_nat)
-        } else {
-            0.0
+        p_omega * (-n.dot(omega)).max(0.0) / r2
+    }
+
+    /// Reflection estimate from a surface point `at.position` (normal `n`
+    /// toward the incoming light) that receives `energy_j`: a uniform
+    /// aperture point, the BRDF·cos toward it, and the score.
+    #[allow(clippy::too_many_arguments)]
+    fn reflect_into_aperture(&self, world: &World, at: &Photon, surface: Surface, n: DVec3, energy_j: f64, order: u32, rng: &mut dyn Uniform, sink: &mut HistorySink) {
+        let mut rng = DynUniform(rng);
+        let Some(sample) = aperture::uniform_area(world.camera, at.position, &mut rng) else { return };
+        let cos_out = n.dot(sample.direction);
+        if cos_out <= 0.0 {
+            return;
         }
+        let brdf_cos = match surface.brdf {
+            Brdf::Lambertian => cos_out / PI,
+        };
+        let energy = energy_j * surface.albedo * brdf_cos * sample.inv_pdf_sr;
+        let m = stokes::any_perpendicular(sample.direction);
+        self.score(world, at, &sample, [1.0, 0.0, 0.0, 0.0], m, energy, order, sink);
     }
 
     /// Light leaving `photon.position` with `intensity_j_per_sr(u)` toward
@@ -159,7 +177,7 @@ impl SemiAnalytic {
         world: &World,
         photon: &Photon,
         intensity_j_per_sr: impl FnOnce(DVec3) -> f64,
-        share: impl FnOnce(DVec3, DVec3) -> f64,
+        natural_density: impl FnOnce(DVec3, DVec3) -> f64,
         order: u32,
         rng: &mut dyn Uniform,
         sink: &mut HistorySink,
@@ -167,10 +185,7 @@ impl SemiAnalytic {
         let cam = world.camera;
         let t = self.tangent_half_width;
         let (x, y) = (t * (2.0 * rng.uniform() - 1.0), t * (2.0 * rng.uniform() - 1.0));
-        let ray = cam.forward + cam.right * x + cam.up * y;
-        let len = ray.length();
-        let omega = ray / len;
-        let p_omega = len * len * len / (4.0 * t * t);
+        let omega = (cam.forward + cam.right * x + cam.up * y).normalize();
         let reach_m = (world.max_time_s - photon.time_s) * world.speed_m_per_s;
         let Some(hit) = world.geometry.intersect(cam.position, omega, reach_m) else { return };
         let surface = world.geometry.surface(hit.surface);
@@ -195,21 +210,11 @@ impl SemiAnalytic {
             return;
         }
         let tau = world.medium.optical_depth(a, u, dist);
-        let p_area = p_omega * (-n.dot(omega)) / (hit.distance_m * hit.distance_m);
-        let at_s_j = intensity * (-tau).exp() * cos_s / (dist * dist * p_area);
-        let mut rng = DynUniform(rng);
-        let Some(sample) = aperture::uniform_area(cam, s, &mut rng) else { return };
-        let cos_out = n.dot(sample.direction);
-        if cos_out <= 0.0 {
-            return;
-        }
-        let brdf_cos = match surface.brdf {
-            Brdf::Lambertian => cos_out / PI,
-        };
-        let energy = share(s, n) * at_s_j * surface.albedo * brdf_cos * sample.inv_pdf_sr;
+        let p_cam = self.camera_area_density(world, s, n);
+        let at_s_j = intensity * (-tau).exp() * cos_s / (dist * dist * p_cam);
+        let share = camera_share(p_cam, natural_density(s, n));
         let at_surface = Photon { position: s, time_s: photon.time_s + dist / world.speed_m_per_s, ..*photon };
-        let m = stokes::any_perpendicular(sample.direction);
-        self.score(world, &at_surface, &sample, [1.0, 0.0, 0.0, 0.0], m, energy, order, sink);
+        self.reflect_into_aperture(world, &at_surface, surface, n, share * at_s_j, order, rng, sink);
     }
 
     /// Whether `s` is a point the surface estimate can draw: inside the
@@ -280,10 +285,10 @@ impl Estimator for SemiAnalytic {
         // Light that flies straight here from the last scattering is shared
         // with the surface estimate made there (balance heuristic).
         let mut natural_share = 1.0;
-        if let (true, true, Interaction::Reflect { normal, .. }) = (surface_estimates, photon.after_scatter, event) {
+        if let (true, Some(origin), Interaction::Reflect { normal, .. }) = (surface_estimates, photon.last_scatter, event) {
             if self.camera_sees_first(world, a) {
-                let (from, along, layer) = photon.last_scatter;
-                natural_share = 1.0 - self.camera_share(world, from, along, layer as usize, a, normal);
+                let p_nat = self.natural_area_density(world, origin.position, origin.arrival_direction, origin.layer, a, normal);
+                natural_share = 1.0 - camera_share(self.camera_area_density(world, a, normal), p_nat);
             }
         }
         match event {
@@ -305,18 +310,7 @@ impl Estimator for SemiAnalytic {
                 self.score(world, photon, &sample, s, m_new, energy, photon.scatterings + 1, sink);
             }
             Interaction::Reflect { surface, normal } => {
-                let mut rng = DynUniform(rng);
-                let Some(sample) = aperture::uniform_area(world.camera, a, &mut rng) else { return };
-                let cos_out = normal.dot(sample.direction);
-                if cos_out <= 0.0 {
-                    return;
-                }
-                let brdf_cos = match surface.brdf {
-                    Brdf::Lambertian => cos_out / PI,
-                };
-                let energy = natural_share * photon.weight_j * surface.albedo * brdf_cos * sample.inv_pdf_sr;
-                let m = stokes::any_perpendicular(sample.direction);
-                self.score(world, photon, &sample, [1.0, 0.0, 0.0, 0.0], m, energy, photon.scatterings, sink);
+                self.reflect_into_aperture(world, photon, surface, normal, natural_share * photon.weight_j, photon.scatterings, rng, sink);
             }
         }
     }
@@ -327,6 +321,16 @@ impl Estimator for SemiAnalytic {
             ApertureSampling::Slices => "semi-analytic (24 slices)",
             ApertureSampling::UniformArea => "semi-analytic (exact mapping)",
         }
+    }
+}
+
+/// Balance-heuristic share p_cam/(p_cam + p_nat) of the camera-side
+/// sampler for a path that the photon could also have flown itself.
+fn camera_share(p_cam: f64, p_nat: f64) -> f64 {
+    if p_cam + p_nat > 0.0 {
+        p_cam / (p_cam + p_nat)
+    } else {
+        0.0
     }
 }
 

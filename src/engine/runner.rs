@@ -228,6 +228,7 @@ pub fn render_with(
     let threads = pool.current_num_threads();
     let start = Instant::now();
     let prepared = Prepared::new(scene);
+    let photon_weight_j = prepared.sources.total_energy_j / opts.photons as f64;
     let world = World {
         medium: &prepared.medium,
         geometry: &prepared.geometry,
@@ -236,15 +237,11 @@ pub fn render_with(
         speed_m_per_s: scene.medium.speed_m_per_s(),
         max_time_s: scene.max_time_s(),
         time_bins: scene.time_bins,
-        photon_weight_j: prepared.sources.total_energy_j / opts.photons as f64,
-        window: None,
-    };
-    let world = match mode {
-        Mode::Direct => world,
-        Mode::SemiAnalytic(_) => {
-            let ww = WeightWindow::new(&scene.variance_reduction, world.photon_weight_j);
-            World { window: Some(ww), ..world }
-        }
+        photon_weight_j,
+        window: match mode {
+            Mode::Direct => None,
+            Mode::SemiAnalytic(_) => Some(WeightWindow::new(&scene.variance_reduction, photon_weight_j)),
+        },
     };
     let semi_analytic;
     let estimator: &dyn Estimator = match mode {

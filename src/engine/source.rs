@@ -143,3 +143,16 @@ fn pattern_emits(pattern: &PatternKind, x: f64, y: f64, size: f64) -> bool {
         }
     }
 }
+
+/// A tiny deterministic generator for unit tests of the samplers.
+#[cfg(test)]
+pub(crate) mod test_rng {
+    pub struct Lcg(pub u64);
+
+    impl super::Uniform for Lcg {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+}

@@ -31,11 +31,17 @@ pub struct Photon {
     pub scatterings: u32,
     /// Scatterings and surface reflections so far.
     pub interactions: u32,
-    /// The last interaction was a volume scattering (not a reflection) ...
-    pub after_scatter: bool,
-    /// ... at this point, of a photon arriving along this direction, in
-    /// this cloud layer (for the double local estimate's sampling weights).
-    pub last_scatter: (DVec3, DVec3, u32),
+    /// Set when the last interaction was a volume scattering (not a
+    /// reflection): where it happened, the direction the photon arrived
+    /// along and the cloud layer (for the double local estimate's weights).
+    pub last_scatter: Option<ScatterOrigin>,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct ScatterOrigin {
+    pub position: DVec3,
+    pub arrival_direction: DVec3,
+    pub layer: usize,
 }
 
 /// Everything a history needs, built once per render.
@@ -94,8 +100,7 @@ pub fn run_history(
         path_m: 0.0,
         scatterings: 0,
         interactions: 0,
-        after_scatter: false,
-        last_scatter: (DVec3::ZERO, DVec3::Z, 0),
+        last_scatter: None,
     };
     budget.launched_j += photon.weight_j;
     stack.clear();
@@ -155,8 +160,7 @@ fn run_branch(
                 counts.scatterings += 1;
                 estimator.on_interaction(world, &photon, Interaction::Scatter { layer }, rng, sink);
                 photon.interactions += 1;
-                photon.after_scatter = true;
-                photon.last_scatter = (photon.position, photon.direction, layer as u32);
+                photon.last_scatter = Some(ScatterOrigin { position: photon.position, arrival_direction: photon.direction, layer });
                 let layer = &world.medium.layers[layer];
                 match world.window {
                     None => {
@@ -184,7 +188,7 @@ fn run_branch(
                 let normal = if h.normal.dot(photon.direction) > 0.0 { -h.normal } else { h.normal };
                 estimator.on_interaction(world, &photon, Interaction::Reflect { surface, normal }, rng, sink);
                 photon.interactions += 1;
-                photon.after_scatter = false;
+                photon.last_scatter = None;
                 let absorb_u = if world.window.is_some() { 0.0 } else { rng.uniform() };
                 match geometry::reflect(surface, normal, absorb_u, rng.uniform(), rng.uniform()) {
                     Some(dir) => {
@@ -385,13 +389,7 @@ mod tests {
     use crate::optics::phase::{build, PhaseFunction};
     use crate::scene::PhaseSpec;
 
-    struct Lcg(u64);
-    impl Uniform for Lcg {
-        fn uniform(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    use crate::engine::source::test_rng::Lcg;
 
     /// Repeated polarized scattering keeps I = 1, DoP ≤ 1 and an orthonormal
     /// (direction, reference) frame.
@@ -411,8 +409,7 @@ mod tests {
                 path_m: 0.0,
                 scatterings: 0,
                 interactions: 0,
-                after_scatter: false,
-                last_scatter: (DVec3::ZERO, DVec3::Z, 0),
+                last_scatter: None,
             };
             for _ in 0..10_000 {
                 scatter(&mut p, phase.as_ref(), &mut rng);
@@ -443,8 +440,7 @@ mod tests {
                 path_m: 0.0,
                 scatterings: 0,
                 interactions: 0,
-                after_scatter: false,
-                last_scatter: (DVec3::ZERO, DVec3::Z, 0),
+                last_scatter: None,
             };
             scatter(&mut p, phase.as_ref(), &mut rng);
             if p.direction.dot(DVec3::X).abs() < 0.02 {

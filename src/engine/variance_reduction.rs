@@ -179,13 +179,7 @@ pub fn mixture_weight(p: f64, p_cone: f64, q: f64) -> f64 {
 mod tests {
     use super::*;
 
-    struct Lcg(u64);
-    impl Uniform for Lcg {
-        fn uniform(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    use crate::engine::source::test_rng::Lcg;
 
     #[test]
     fn roulette_preserves_the_mean_weight() {
