@@ -79,6 +79,10 @@ pub fn run(photons: u64, optical_depths: &[f64], json: bool) -> Result<(), FomEr
             "{:>4} {:>14} {:>10.2} {:>12.4} {:>14.3e} {:>14.3e} {:>10.2e} {:>12.1}",
             tau, sa.mode, sa.cpu_s, sa.median_relative_error, sa.fom_per_s, dfom, sa.fom_per_s / dfom, cpu_s_to(sa, 0.05)
         );
+        let orders: Vec<String> = (0..4)
+            .map(|k| format!("{}: {:.2} % of energy, error {:.4}", ["0", "1", "2", "3+"][k], 100.0 * sa.order_energy_share[k], sa.order_median_relative_error[k]))
+            .collect();
+        println!("{:>4} {:>14} by order  {}", "", "", orders.join("; "));
         println!("{:>4} {:>14} {:>10.2} {:>12} (direct mode scored {:.3e} J in the gate)", "", "direct", d.cpu_s, "-", d.gated_energy_j);
     }
     Ok(())

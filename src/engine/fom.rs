@@ -11,6 +11,8 @@ use crate::scene::Scene;
 pub struct GatedPixels {
     first_bin: u32,
     last_bin: u32,
+    /// Only detections of this order class, or all of them.
+    order: Option<u8>,
     current: Vec<f64>,
     touched: Vec<u32>,
     pub sum: Vec<f64>,
@@ -20,10 +22,16 @@ pub struct GatedPixels {
 impl GatedPixels {
     /// Pixels of a `pixels`² detector, bins `[first_bin, last_bin]`.
     pub fn new(pixels: usize, first_bin: usize, last_bin: usize) -> Self {
+        Self::of_order(pixels, first_bin, last_bin, None)
+    }
+
+    /// The same, counting only detections of order class `order`.
+    pub fn of_order(pixels: usize, first_bin: usize, last_bin: usize, order: Option<u8>) -> Self {
         let n = pixels * pixels;
         Self {
             first_bin: first_bin as u32,
             last_bin: last_bin as u32,
+            order,
             current: vec![0.0; n],
             touched: Vec::new(),
             sum: vec![0.0; n],
@@ -34,7 +42,7 @@ impl GatedPixels {
 
 impl OutputSink for GatedPixels {
     fn record(&mut self, d: &Detection) {
-        if d.bin < self.first_bin || d.bin > self.last_bin {
+        if d.bin < self.first_bin || d.bin > self.last_bin || self.order.is_some_and(|o| o != d.order) {
             return;
         }
         let p = d.pixel as usize;
@@ -68,6 +76,11 @@ pub struct FomReport {
     pub median_relative_error: f64,
     pub fom_per_s: f64,
     pub gated_energy_j: f64,
+    /// For order classes 0, 1, 2 and 3+: the median over target pixels of
+    /// that order's standard error relative to the pixel's whole energy
+    /// (where the noise comes from), and its share of the gated energy.
+    pub order_median_relative_error: [f64; 4],
+    pub order_energy_share: [f64; 4],
 }
 
 /// Runs `scene` with `mode` on one thread and measures the FOM of its gated
@@ -78,9 +91,14 @@ pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fracti
     let first = tb.bin_of(gate.delay_s.max(tb.start_s)).unwrap_or(0);
     let last = tb.bin_of((gate.delay_s + gate.width_s).min(tb.end_s() - 1e-15)).unwrap_or(tb.bins - 1);
     let mut pixels = GatedPixels::new(scene.camera.pixels, first, last);
+    let mut by_order: Vec<GatedPixels> = (0..4).map(|o| GatedPixels::of_order(scene.camera.pixels, first, last, Some(o))).collect();
     let opts = RenderOptions { photons, seed, threads: Some(1) };
     let cpu_start = process_cpu_s();
-    let r = render_with(scene, &opts, mode, &mut [&mut pixels], None)?;
+    let r = {
+        let mut sinks: Vec<&mut dyn OutputSink> = vec![&mut pixels];
+        sinks.extend(by_order.iter_mut().map(|p| p as &mut dyn OutputSink));
+        render_with(scene, &opts, mode, &mut sinks, None)?
+    };
     // CPU time, not wall time: other work on the machine must not count.
     let cpu_s = process_cpu_s().zip(cpu_start).map_or(r.wall_s, |(end, start)| end - start);
     let n = photons as f64;
@@ -89,12 +107,25 @@ pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fracti
     let mut lit: Vec<f64> = pixels.sum.iter().cloned().filter(|&e| e > 0.0).collect();
     lit.sort_by(f64::total_cmp);
     let peak = lit.get(lit.len() * 9 / 10).copied().unwrap_or(0.0);
+    let variance = |s: f64, s2: f64| (s2 - s * s / n).max(0.0) * n / (n - 1.0);
+    let is_target = |s: f64| peak > 0.0 && s >= signal_fraction * peak;
     let mut rel_var = Vec::new();
     for (s, s2) in pixels.sum.iter().zip(&pixels.sum_sq) {
-        if peak > 0.0 && *s >= signal_fraction * peak {
-            let var = (s2 - s * s / n).max(0.0) * n / (n - 1.0);
-            rel_var.push(var / (s * s));
+        if is_target(*s) {
+            rel_var.push(variance(*s, *s2) / (s * s));
         }
+    }
+    let total_j: f64 = pixels.sum.iter().sum();
+    let mut order_median_relative_error = [0.0; 4];
+    let mut order_energy_share = [0.0; 4];
+    for (k, o) in by_order.iter().enumerate() {
+        let mut errs: Vec<f64> = (0..pixels.sum.len())
+            .filter(|&p| is_target(pixels.sum[p]))
+            .map(|p| variance(o.sum[p], o.sum_sq[p]).sqrt() / pixels.sum[p])
+            .collect();
+        errs.sort_by(f64::total_cmp);
+        order_median_relative_error[k] = errs.get(errs.len() / 2).copied().unwrap_or(0.0);
+        order_energy_share[k] = if total_j > 0.0 { o.sum.iter().sum::<f64>() / total_j } else { 0.0 };
     }
     let mean_rel_var = if rel_var.is_empty() { f64::INFINITY } else { rel_var.iter().sum::<f64>() / rel_var.len() as f64 };
     let mut rel_err: Vec<f64> = rel_var.iter().map(|v| v.sqrt()).collect();
@@ -108,7 +139,9 @@ pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fracti
         relative_variance: mean_rel_var,
         median_relative_error: median,
         fom_per_s: 1.0 / (mean_rel_var * cpu_s),
-        gated_energy_j: pixels.sum.iter().sum(),
+        gated_energy_j: total_j,
+        order_median_relative_error,
+        order_energy_share,
     };
     Ok((report, r))
 }
