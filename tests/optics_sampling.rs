@@ -211,7 +211,8 @@ fn chi2_azimuth(p: &dyn PhaseFunction, cdf: &Cdf, s: [f64; 4], n: usize, seed: u
     for _ in 0..n {
         let mu = p.sample_cos_theta(rng.next());
         let f = p.matrix(mu);
-        let phi = sample_azimuth(&f, s, || rng.next());
+        let (c, sn) = sample_azimuth(&f, s, || rng.next());
+        let phi = sn.atan2(c).rem_euclid(2.0 * PI);
         let theta = mu.clamp(-1.0, 1.0).acos();
         let j = edges.partition_point(|&e| e <= theta).clamp(1, kt) - 1;
         let k = ((phi / (2.0 * PI) * kp as f64) as usize).min(kp - 1);

@@ -45,9 +45,9 @@ pub struct ApertureSample {
 
 /// Uniform point on the aperture disk: exact, with p_Ω = d²/(πr² cos α).
 pub fn uniform_area(camera: &CameraModel, a: DVec3, rng: &mut impl Uniform) -> Option<ApertureSample> {
-    let r = camera.aperture_radius_m * rng.uniform().sqrt();
-    let phi = TAU * rng.uniform();
-    let x = camera.position + camera.right * (r * phi.cos()) + camera.up * (r * phi.sin());
+    let (dx, dy) = crate::optics::sampling::unit_disk(|| rng.uniform());
+    let r = camera.aperture_radius_m;
+    let x = camera.position + camera.right * (r * dx) + camera.up * (r * dy);
     let to = x - a;
     let distance_m = to.length();
     let direction = to / distance_m;

@@ -210,21 +210,21 @@ fn intersect_aabb(p: DVec3, d: DVec3, limit: f64, lo: DVec3, hi: DVec3) -> Optio
 /// drawn with density BRDF·cos θ_o / albedo (so the photon weight is
 /// multiplied by the albedo alone), or `None` for absorption when
 /// `absorb_u` ≥ albedo. Lambertian reflection fully depolarizes.
-pub fn reflect(surface: Surface, normal: DVec3, absorb_u: f64, u1: f64, u2: f64) -> Option<DVec3> {
+pub fn reflect(surface: Surface, normal: DVec3, absorb_u: f64, uniform: impl FnMut() -> f64) -> Option<DVec3> {
     if absorb_u >= surface.albedo {
         return None;
     }
     match surface.brdf {
-        Brdf::Lambertian => Some(cosine_hemisphere(normal, u1, u2)),
+        Brdf::Lambertian => Some(cosine_hemisphere(normal, uniform)),
     }
 }
 
-/// Direction drawn with density cos θ / π about `normal`.
-pub fn cosine_hemisphere(normal: DVec3, u1: f64, u2: f64) -> DVec3 {
+/// Direction drawn with density cos θ / π about `normal`: a uniform disk
+/// point lifted onto the hemisphere (Malley's method).
+pub fn cosine_hemisphere(normal: DVec3, uniform: impl FnMut() -> f64) -> DVec3 {
     let (t1, t2) = orthonormal_basis(normal);
-    let r = u1.sqrt();
-    let phi = 2.0 * std::f64::consts::PI * u2;
-    (t1 * (r * phi.cos()) + t2 * (r * phi.sin()) + normal * (1.0 - u1).max(0.0).sqrt()).normalize()
+    let (x, y) = crate::optics::sampling::unit_disk(uniform);
+    (t1 * x + t2 * y + normal * (1.0 - x * x - y * y).max(0.0).sqrt()).normalize()
 }
 
 /// Two unit vectors completing `n` to a right-handed orthonormal basis

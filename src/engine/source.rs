@@ -66,9 +66,12 @@ fn emit_from(source: &Source, rng: &mut impl Uniform) -> Emission {
     let (position, direction) = match &source.emitter {
         Emitter::Beam { position, direction, diameter_m, divergence_rad, profile } => {
             let (e1, e2) = orthonormal_basis(*direction);
-            let r = 0.5 * diameter_m * rng.uniform().sqrt();
-            let a = 2.0 * PI * rng.uniform();
-            let origin = *position + e1 * (r * a.cos()) + e2 * (r * a.sin());
+            let origin = if *diameter_m > 0.0 {
+                let (x, y) = crate::optics::sampling::unit_disk(|| rng.uniform());
+                *position + (e1 * x + e2 * y) * (0.5 * diameter_m)
+            } else {
+                *position
+            };
             (origin, beam_direction(*direction, e1, e2, *divergence_rad, *profile, rng))
         }
         Emitter::Pattern { center, normal, axis_u, size_m, pattern, emission_half_angle_rad } => {
@@ -112,20 +115,27 @@ fn beam_direction(axis: DVec3, e1: DVec3, e2: DVec3, divergence_rad: f64, profil
         return axis;
     }
     let half = 0.5 * divergence_rad;
-    let (theta, phi) = match profile {
+    match profile {
         BeamProfile::TopHat => {
-            let cos_t = 1.0 - rng.uniform() * (1.0 - half.cos());
-            (cos_t.acos(), 2.0 * PI * rng.uniform())
+            // 1 − cos θ_half = 2 sin²(θ_half/2), without cancellation.
+            let one_minus_cos_half = 2.0 * (0.5 * half).sin().powi(2);
+            let cos_t = 1.0 - rng.uniform() * one_minus_cos_half;
+            let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
+            let (c, s) = crate::optics::sampling::unit_circle(|| rng.uniform());
+            (axis * cos_t + e1 * (sin_t * c) + e2 * (sin_t * s)).normalize()
         }
         BeamProfile::Gaussian => {
             // I(θ) ∝ exp(−2θ²/w²) with w = half: per-axis σ = w/2.
             let tx = rng.normal() * 0.5 * half;
             let ty = rng.normal() * 0.5 * half;
-            ((tx * tx + ty * ty).sqrt(), ty.atan2(tx))
+            let theta = (tx * tx + ty * ty).sqrt();
+            if theta == 0.0 {
+                return axis;
+            }
+            let (st, ct) = theta.sin_cos();
+            (axis * ct + (e1 * tx + e2 * ty) * (st / theta)).normalize()
         }
-    };
-    let (st, ct) = theta.sin_cos();
-    (axis * ct + e1 * (st * phi.cos()) + e2 * (st * phi.sin())).normalize()
+    }
 }
 
 /// Whether point (x, y) of a pattern of side `size` is bright.

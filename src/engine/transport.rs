@@ -35,6 +35,15 @@ pub struct Photon {
     /// reflection): where it happened, the direction the photon arrived
     /// along and the cloud layer (for the double local estimate's weights).
     pub last_scatter: Option<ScatterOrigin>,
+    /// Set when the last interaction was a reflection: where, and the
+    /// surface normal on the photon's side (for the volume estimate's weights).
+    pub last_reflection: Option<ReflectionOrigin>,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct ReflectionOrigin {
+    pub position: DVec3,
+    pub normal: DVec3,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -101,6 +110,7 @@ pub fn run_history(
         scatterings: 0,
         interactions: 0,
         last_scatter: None,
+        last_reflection: None,
     };
     budget.launched_j += photon.weight_j;
     stack.clear();
@@ -161,6 +171,7 @@ fn run_branch(
                 estimator.on_interaction(world, &photon, Interaction::Scatter { layer }, rng, sink);
                 photon.interactions += 1;
                 photon.last_scatter = Some(ScatterOrigin { position: photon.position, arrival_direction: photon.direction, layer });
+                photon.last_reflection = None;
                 let layer = &world.medium.layers[layer];
                 match world.window {
                     None => {
@@ -189,8 +200,9 @@ fn run_branch(
                 estimator.on_interaction(world, &photon, Interaction::Reflect { surface, normal }, rng, sink);
                 photon.interactions += 1;
                 photon.last_scatter = None;
+                photon.last_reflection = Some(ReflectionOrigin { position: photon.position, normal });
                 let absorb_u = if world.window.is_some() { 0.0 } else { rng.uniform() };
-                match geometry::reflect(surface, normal, absorb_u, rng.uniform(), rng.uniform()) {
+                match geometry::reflect(surface, normal, absorb_u, || rng.uniform()) {
                     Some(dir) => {
                         photon.position += normal * SURFACE_OFFSET_M;
                         photon.direction = dir;
@@ -345,8 +357,7 @@ fn advance(photon: &mut Photon, distance_m: f64, speed_m_per_s: f64) {
 pub fn scatter(photon: &mut Photon, phase: &dyn crate::optics::phase::PhaseFunction, rng: &mut impl Uniform) -> f64 {
     let mu = phase.sample_cos_theta(rng.uniform());
     let f = phase.matrix(mu);
-    let phi = sample_azimuth(&f, photon.stokes, || rng.uniform());
-    let (sp, cp) = phi.sin_cos();
+    let (cp, sp) = sample_azimuth(&f, photon.stokes, || rng.uniform());
     turn(photon, &f, mu, cp, sp)
 }
 
@@ -410,6 +421,7 @@ mod tests {
                 scatterings: 0,
                 interactions: 0,
                 last_scatter: None,
+                last_reflection: None,
             };
             for _ in 0..10_000 {
                 scatter(&mut p, phase.as_ref(), &mut rng);
@@ -441,6 +453,7 @@ mod tests {
                 scatterings: 0,
                 interactions: 0,
                 last_scatter: None,
+                last_reflection: None,
             };
             scatter(&mut p, phase.as_ref(), &mut rng);
             if p.direction.dot(DVec3::X).abs() < 0.02 {

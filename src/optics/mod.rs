@@ -13,6 +13,7 @@ pub mod greek;
 pub mod mie;
 pub mod phase;
 pub mod pure_water;
+pub mod sampling;
 pub mod spheroid;
 pub mod stokes;
 pub mod table;

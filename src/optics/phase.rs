@@ -134,20 +134,20 @@ pub fn build(spec: &PhaseSpec) -> Arc<dyn PhaseFunction> {
 /// at an angle where the matrix is `f`. The joint density of (θ, φ) is
 /// ∝ F11 + F12 (Q cos 2φ + U sin 2φ); θ was drawn from its F11 marginal, so φ
 /// follows 1 + (F12/F11)(Q cos 2φ + U sin 2φ), drawn here by rejection
-/// against a flat envelope (acceptance ≥ 1/2).
-pub fn sample_azimuth(f: &PhaseMatrix, s: [f64; 4], mut uniform: impl FnMut() -> f64) -> f64 {
+/// against a flat envelope (acceptance ≥ 1/2). Returns (cos φ, sin φ).
+pub fn sample_azimuth(f: &PhaseMatrix, s: [f64; 4], mut uniform: impl FnMut() -> f64) -> (f64, f64) {
     let ratio = if f.f11 > 0.0 { f.f12 / f.f11 } else { 0.0 };
     let linear = (s[1] * s[1] + s[2] * s[2]).sqrt();
     let amplitude = ratio.abs() * linear;
     if amplitude < 1e-12 {
-        return 2.0 * PI * uniform();
+        return super::sampling::unit_circle(uniform);
     }
     loop {
-        let phi = 2.0 * PI * uniform();
-        let (s2, c2) = (2.0 * phi).sin_cos();
+        let (c, sn) = super::sampling::unit_circle(&mut uniform);
+        let (c2, s2) = (c * c - sn * sn, 2.0 * c * sn);
         let density = 1.0 + ratio * (s[1] * c2 + s[2] * s2);
         if uniform() * (1.0 + amplitude) <= density {
-            return phi;
+            return (c, sn);
         }
     }
 }
