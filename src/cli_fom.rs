@@ -45,20 +45,31 @@ pub fn fog_scene(tau: f64) -> Result<Scene, SceneError> {
     Ok(sc)
 }
 
-pub fn run(photons: u64, optical_depths: &[f64], json: bool) -> Result<(), FomError> {
+pub fn run(photons: u64, optical_depths: &[f64], seed: u64, replicas: u32, json: bool) -> Result<(), FomError> {
     let mut rows = Vec::new();
     for &tau in optical_depths {
         let sc = fog_scene(tau)?;
-        let (sa, sa_result) = fom::measure(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), photons, 1, 0.1)?;
+        let (sa, sa_result) = fom::measure(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), photons, seed, 0.1)?;
         // Direct mode almost never reaches a 0.1 m aperture at 100 m, so its
         // variance follows from the analog estimator's binomial statistics
         // with the pixel energies of the semi-analytic image, and its time
         // per photon is measured.
-        let (direct, _) = fom::measure(&sc, Mode::Direct, photons, 1, 0.1)?;
+        let (direct, _) = fom::measure(&sc, Mode::Direct, photons, seed, 0.1)?;
         let pixels = target_pixel_energies(&sc, &sa_result);
         let weight = sa_result.budget.launched_j / photons as f64;
         let direct_fom = fom::analog_fom(&pixels, weight, direct.cpu_s / photons as f64, photons);
         rows.push((tau, sa, direct, direct_fom));
+        if replicas > 1 {
+            let rep = replicate(&sc, photons, seed, replicas)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&serde_json::json!({"optical_depth": tau, "replicas": rep})).expect("json"));
+            } else {
+                println!(
+                    "OD {tau}: {} replicas of {photons} photons, {:.1} CPU s each: per-pixel error from their spread {:.4} (their own estimate {:.4}); a run's median pixel is {:.3} of the mean image; CPU s to 5 % from the spread {:.0}",
+                    rep.replicas, rep.cpu_s_per_run, rep.median_spread_error, rep.median_reported_error, rep.typical_to_mean, rep.cpu_s_per_run * (rep.median_spread_error / 0.05).powi(2)
+                );
+            }
+        }
     }
     if json {
         let v: Vec<_> = rows
@@ -82,10 +93,60 @@ pub fn run(photons: u64, optical_depths: &[f64], json: bool) -> Result<(), FomEr
         let orders: Vec<String> = (0..4)
             .map(|k| format!("{}: {:.2} % of energy, error {:.4}", ["0", "1", "2", "3+"][k], 100.0 * sa.order_energy_share[k], sa.order_median_relative_error[k]))
             .collect();
-        println!("{:>4} {:>14} by order  {}", "", "", orders.join("; "));
+        println!("{:>4} {:>14} per-pixel error p90 {:.4}, p99 {:.4}; by order  {}", "", "", sa.p90_relative_error, sa.p99_relative_error, orders.join("; "));
         println!("{:>4} {:>14} {:>10.2} {:>12} (direct mode scored {:.3e} J in the gate)", "", "direct", d.cpu_s, "-", d.gated_energy_j);
     }
     Ok(())
+}
+
+/// What repeated semi-analytic runs say about the error of one run.
+#[derive(Debug, serde::Serialize)]
+pub struct Replicas {
+    pub replicas: u32,
+    pub cpu_s_per_run: f64,
+    /// Median over target pixels of the standard deviation of one run's
+    /// pixel energy across the runs, relative to the mean image.
+    pub median_spread_error: f64,
+    /// Median over runs of each run's own median per-pixel error estimate.
+    pub median_reported_error: f64,
+    /// Median over target pixels and runs of a run's pixel energy over the
+    /// mean image: below 1 when part of the light comes in rare large scores.
+    pub typical_to_mean: f64,
+}
+
+fn replicate(sc: &Scene, photons: u64, seed: u64, replicas: u32) -> Result<Replicas, FomError> {
+    let mut images = Vec::new();
+    let (mut cpu_s, mut reported) = (0.0, Vec::new());
+    for k in 0..replicas as u64 {
+        let (rep, r) = fom::measure(sc, Mode::SemiAnalytic(ApertureSampling::Auto), photons, seed + 1000 + k, 0.1)?;
+        cpu_s += rep.cpu_s;
+        reported.push(rep.median_relative_error);
+        images.push(r.gated_image(sc.camera.gate, &Default::default()));
+    }
+    let runs = images.len() as f64;
+    let mean: Vec<f64> = (0..images[0].len()).map(|p| images.iter().map(|i| i[p]).sum::<f64>() / runs).collect();
+    let mut lit: Vec<f64> = mean.iter().cloned().filter(|&e| e > 0.0).collect();
+    lit.sort_by(f64::total_cmp);
+    let peak = lit.get(lit.len() * 9 / 10).copied().unwrap_or(0.0);
+    let (mut spread, mut level) = (Vec::new(), Vec::new());
+    for (p, &m) in mean.iter().enumerate() {
+        if peak > 0.0 && m >= 0.1 * peak {
+            let var = images.iter().map(|i| (i[p] - m).powi(2)).sum::<f64>() / (runs - 1.0);
+            spread.push(var.sqrt() / m);
+            level.extend(images.iter().map(|i| i[p] / m));
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    Ok(Replicas {
+        replicas,
+        cpu_s_per_run: cpu_s / runs,
+        median_spread_error: median(&mut spread),
+        median_reported_error: median(&mut reported),
+        typical_to_mean: median(&mut level),
+    })
 }
 
 /// CPU time at which the median per-pixel error would reach `target`,

@@ -88,6 +88,16 @@ struct BenchArgs {
     /// With `--fom`: the optical depths to measure (comma-separated, > 0).
     #[arg(long, value_delimiter = ',', default_values_t = [1.0, 3.0, 5.0], value_parser = positive_f64)]
     optical_depths: Vec<f64>,
+
+    /// With `--fom`: the random seed of the runs.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+
+    /// With `--fom`: also repeat the semi-analytic run with this many seeds
+    /// and measure the per-pixel error from the spread of the images (it
+    /// catches rare large scores that one run's own error estimate misses).
+    #[arg(long, default_value_t = 0)]
+    replicas: u32,
 }
 
 fn positive_f64(s: &str) -> Result<f64, String> {
@@ -288,7 +298,7 @@ fn run_bench(args: BenchArgs) -> Result<(), CliError> {
         return Ok(());
     }
     if args.fom {
-        return cli_fom::run(args.photons, &args.optical_depths, args.json).map_err(|e| match e {
+        return cli_fom::run(args.photons, &args.optical_depths, args.seed, args.replicas, args.json).map_err(|e| match e {
             cli_fom::FomError::Scene(e) => CliError::Scene(e),
             cli_fom::FomError::Engine(e) => CliError::Engine(e),
         });

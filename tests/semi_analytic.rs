@@ -243,7 +243,7 @@ fn variance_reduction_is_deterministic_across_threads() {
 fn surface_estimate_agrees_with_the_plain_local_estimate() {
     let base = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3);
     let on = scene(&(base.clone() + "[variance_reduction]\nsurface_estimate = true\n"));
-    let off = scene(&(base + "[variance_reduction]\nsurface_estimate = false\n"));
+    let off = scene(&(base + "[variance_reduction]\nsurface_estimate = false\nvolume_estimate = \"off\"\n"));
     let mode = Mode::SemiAnalytic(ApertureSampling::Auto);
     let (a, a_regions) = run_mode(&off, mode, 1_000_000, 11);
     let (b, b_regions) = run_mode(&on, mode, 1_000_000, 12);
@@ -255,9 +255,12 @@ fn surface_estimate_agrees_with_the_plain_local_estimate() {
 
 /// A thin fog well in front of a bright background, no targets: most of
 /// the first-order light goes scattering → background → receiver, the path
-/// the double local estimate takes over, so a bias there shows.
+/// the double local estimate takes over, and much of the rest background →
+/// scattering → receiver, the volume estimate's, so a bias in either shows.
+/// The plain local estimate is the reference; the default estimates and
+/// the volume estimate at every scattering (`"all"`) are checked against it.
 #[test]
-fn surface_estimate_agrees_where_it_carries_most_of_the_light() {
+fn surface_and_volume_estimates_agree_where_they_carry_most_of_the_light() {
     let base = r#"
 [range]
 start_m = 0.0
@@ -288,12 +291,15 @@ time_bin_ns = 0.5
 time_span_ns = 30.0
 "#;
     let on = scene(&format!("{base}[variance_reduction]\nsurface_estimate = true\n"));
-    let off = scene(&format!("{base}[variance_reduction]\nsurface_estimate = false\n"));
+    let all = scene(&format!("{base}[variance_reduction]\nsurface_estimate = true\nvolume_estimate = \"all\"\n"));
+    let off = scene(&format!("{base}[variance_reduction]\nsurface_estimate = false\nvolume_estimate = \"off\"\n"));
     let mode = Mode::SemiAnalytic(ApertureSampling::Auto);
     let (a, a_regions) = run_mode(&off, mode, 3_000_000, 21);
-    let (b, b_regions) = run_mode(&on, mode, 3_000_000, 22);
-    assert!(compare("thin fog bins", &a.waveform_total, a.photons, &b.waveform_total, b.photons) >= 10);
-    assert!(compare("thin fog regions", &a_regions.tallies, a.photons, &b_regions.tallies, b.photons) >= 10);
     let per_order = |r: &RenderResult| r.received_by_order.iter().map(|o| o[0]).collect::<Vec<_>>();
-    compare("thin fog orders", &per_order(&a), a.photons, &per_order(&b), b.photons);
+    for (label, sc, photons, seed) in [("thin fog", &on, 3_000_000, 22), ("thin fog, volume estimate at every scattering", &all, 1_500_000, 23)] {
+        let (b, b_regions) = run_mode(sc, mode, photons, seed);
+        assert!(compare(&format!("{label} bins"), &a.waveform_total, a.photons, &b.waveform_total, b.photons) >= 10);
+        assert!(compare(&format!("{label} regions"), &a_regions.tallies, a.photons, &b_regions.tallies, b.photons) >= 10);
+        compare(&format!("{label} orders"), &per_order(&a), a.photons, &per_order(&b), b.photons);
+    }
 }

@@ -74,6 +74,9 @@ pub struct FomReport {
     pub relative_variance: f64,
     /// Median per-pixel relative standard error over target pixels.
     pub median_relative_error: f64,
+    /// The 90th and 99th percentiles of the same.
+    pub p90_relative_error: f64,
+    pub p99_relative_error: f64,
     pub fom_per_s: f64,
     pub gated_energy_j: f64,
     /// For order classes 0, 1, 2 and 3+: the median over target pixels of
@@ -130,7 +133,8 @@ pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fracti
     let mean_rel_var = if rel_var.is_empty() { f64::INFINITY } else { rel_var.iter().sum::<f64>() / rel_var.len() as f64 };
     let mut rel_err: Vec<f64> = rel_var.iter().map(|v| v.sqrt()).collect();
     rel_err.sort_by(f64::total_cmp);
-    let median = rel_err.get(rel_err.len() / 2).copied().unwrap_or(f64::INFINITY);
+    let quantile = |q: f64| rel_err.get(((rel_err.len() as f64 * q) as usize).min(rel_err.len().saturating_sub(1))).copied().unwrap_or(f64::INFINITY);
+    let median = quantile(0.5);
     let report = FomReport {
         mode: mode.name().to_string(),
         photons,
@@ -138,6 +142,8 @@ pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fracti
         target_pixels: rel_var.len(),
         relative_variance: mean_rel_var,
         median_relative_error: median,
+        p90_relative_error: quantile(0.9),
+        p99_relative_error: quantile(0.99),
         fom_per_s: 1.0 / (mean_rel_var * cpu_s),
         gated_energy_j: total_j,
         order_median_relative_error,

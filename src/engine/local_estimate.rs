@@ -20,6 +20,15 @@
 //! drawn from the camera side). Light that flies from a scattering straight
 //! to such a point is shared between it and the photon's own reflection
 //! estimate by the balance heuristic.
+//!
+//! `volume_estimate` swaps the roles: each reflection (and, with `"all"`,
+//! each scattering) sends its light to a scattering point drawn on a camera
+//! ray, and from there into the aperture. Without it, the light a target
+//! sends back through the fog and the fog scatters forward into the lens
+//! arrives in rare, heavy scores (Lambertian directions seldom point at the
+//! lens), and a typical run of the benchmark misses a third of it per pixel.
+//! The photon's own next scattering shares those paths, again by the
+//! balance heuristic.
 
 use super::aperture::{self, ApertureSample};
 use super::estimator::{Estimator, HistorySink, Interaction};
@@ -27,7 +36,7 @@ use super::phase_lut::PhaseLut;
 use super::source::Uniform;
 use super::transport::{Photon, World};
 use crate::optics::stokes;
-use crate::scene::{Brdf, Surface};
+use crate::scene::{Brdf, Surface, VolumeEstimate};
 use glam::DVec3;
 use std::f64::consts::PI;
 
@@ -217,6 +226,164 @@ impl SemiAnalytic {
         self.reflect_into_aperture(world, &at_surface, surface, n, share * at_s_j, order, rng, sink);
     }
 
+    /// The local estimate of a scattering at `photon.position` in `layer`,
+    /// its energy scaled by `share`.
+    fn scatter_into_aperture(&self, world: &World, photon: &Photon, layer: usize, share: f64, rng: &mut dyn Uniform, sink: &mut HistorySink) {
+        let (a, d) = (photon.position, photon.direction);
+        let Some(sample) = self.sample_for_scatter(world, layer, a, d, rng) else { return };
+        let l = &world.medium.layers[layer];
+        // Scattering plane rotation, then the phase matrix (in sr⁻¹).
+        let w = sample.direction;
+        let n = d.cross(photon.reference);
+        let (cp, sp) = stokes::azimuth_cs(w, photon.reference, n);
+        let mu = d.dot(w).clamp(-1.0, 1.0);
+        let f = l.phase.matrix(mu);
+        let s = f.apply(stokes::rotate_reference_cs(photon.stokes, cp, sp));
+        let m_plane = photon.reference * cp + n * sp;
+        let sin_t = (1.0 - mu * mu).max(0.0).sqrt();
+        let m_new = stokes::perpendicular_part(m_plane * mu - d * sin_t, w);
+        let energy = share * photon.weight_j * l.single_scattering_albedo * sample.inv_pdf_sr;
+        self.score(world, photon, &sample, s, m_new, energy, photon.scatterings + 1, sink);
+    }
+
+    /// Distances [t₀, t₁] along the camera-centre ray `omega` inside the
+    /// clouds and before the first surface: where the volume estimate
+    /// draws its scattering points.
+    fn camera_ray_cloud_span(&self, world: &World, omega: DVec3) -> Option<(f64, f64)> {
+        let layers = &world.medium.layers;
+        let z_lo = layers.iter().map(|l| l.z_start_m).fold(f64::INFINITY, f64::min);
+        let z_hi = layers.iter().map(|l| l.z_end_m).fold(f64::NEG_INFINITY, f64::max);
+        let cam = world.camera.position;
+        let (t0, t1) = if omega.z.abs() < 1e-12 {
+            if cam.z < z_lo || cam.z >= z_hi {
+                return None;
+            }
+            (0.0, f64::INFINITY)
+        } else {
+            let (ta, tb) = ((z_lo - cam.z) / omega.z, (z_hi - cam.z) / omega.z);
+            (ta.min(tb).max(0.0), ta.max(tb))
+        };
+        let surface_m = world.geometry.intersect(cam, omega, VOLUME_REACH_M).map_or(VOLUME_REACH_M, |h| h.distance_m);
+        let t1 = t1.min(surface_m);
+        (t1 > t0).then_some((t0, t1))
+    }
+
+    /// Volume density (m⁻³) with which the volume estimate draws point `y`:
+    /// p_ω(ω)/(t²·(t₁ − t₀)) for y at distance t on a camera-centre ray
+    /// through the detector's tangent rectangle, 0 where it cannot draw y.
+    fn camera_volume_density(&self, world: &World, y: DVec3) -> f64 {
+        let cam = world.camera;
+        let rel = y - cam.position;
+        let depth = rel.dot(cam.forward);
+        let tw = self.tangent_half_width;
+        if depth <= 0.0 || rel.dot(cam.right).abs() > tw * depth || rel.dot(cam.up).abs() > tw * depth {
+            return 0.0;
+        }
+        let t = rel.length();
+        let omega = rel / t;
+        let Some((t0, t1)) = self.camera_ray_cloud_span(world, omega) else { return 0.0 };
+        if t < t0 || t > t1 {
+            return 0.0;
+        }
+        let cos_c = omega.dot(cam.forward);
+        let p_omega = 1.0 / (cos_c * cos_c * cos_c * 4.0 * tw * tw);
+        p_omega / (t * t * (t1 - t0))
+    }
+
+    /// The volume estimate at a reflection at `photon.position` (normal `n`
+    /// on the photon's side): a scattering point y is drawn on a ray from
+    /// the lens centre (`camera_volume_density`), the reflected light that
+    /// reaches y unscattered is weighted by ρ·cos θ_x/π·e^−τ/r²·σ(y), and
+    /// y's local estimate sends it into the aperture. It is the double local
+    /// estimate with the roles of surface and volume swapped: the light a
+    /// target sends back through the fog and that the fog forward-scatters
+    /// into the lens, which photons leaving a Lambertian surface in random
+    /// directions find only rarely. The photon's own first scattering after
+    /// the reflection shares that path by the balance heuristic.
+    fn volume_estimate(&self, world: &World, photon: &Photon, surface: Surface, n: DVec3, rng: &mut dyn Uniform, sink: &mut HistorySink) {
+        if surface.albedo <= 0.0 {
+            return;
+        }
+        let cam = world.camera;
+        let Some((point, t, p_cam)) = self.camera_volume_point(world, rng) else { return };
+        let Some(layer) = world.medium.layer_at(point.z) else { return };
+        let sigma = world.medium.sigma_at(point.z);
+        let a = photon.position;
+        let to_y = point - a;
+        let r = to_y.length();
+        let u = to_y / r;
+        let cos_x = n.dot(u);
+        let reach_m = (world.max_time_s - photon.time_s) * world.speed_m_per_s;
+        if cos_x <= 0.0 || sigma <= 0.0 || r + t - cam.aperture_radius_m > reach_m {
+            return;
+        }
+        if world.geometry.intersect(a + n * 1e-7, u, r).is_some() {
+            return; // something hides y from the surface point
+        }
+        let tau = world.medium.optical_depth(a, u, r);
+        let p_nat = cos_x / PI * sigma * (-tau).exp() / (r * r);
+        // ρ·(cos θ_x/π)·e^−τ/r²·σ(y) per unit volume over the density of y,
+        // shared by the balance heuristic with the photon's own flight.
+        let weight_j = photon.weight_j * surface.albedo * p_nat / (p_nat + p_cam);
+        let at_y = Photon {
+            position: point,
+            direction: u,
+            reference: stokes::any_perpendicular(u),
+            stokes: [1.0, 0.0, 0.0, 0.0],
+            weight_j,
+            time_s: photon.time_s + r / world.speed_m_per_s,
+            path_m: photon.path_m + r,
+            ..*photon
+        };
+        self.scatter_into_aperture(world, &at_y, layer, 1.0, rng, sink);
+    }
+
+    /// A scattering point y drawn on a camera ray, as in `volume_estimate`.
+    /// Returns y, its distance t from the lens centre and its density.
+    fn camera_volume_point(&self, world: &World, rng: &mut dyn Uniform) -> Option<(DVec3, f64, f64)> {
+        let cam = world.camera;
+        let tw = self.tangent_half_width;
+        let (x, y) = (tw * (2.0 * rng.uniform() - 1.0), tw * (2.0 * rng.uniform() - 1.0));
+        let omega = (cam.forward + cam.right * x + cam.up * y).normalize();
+        let (t0, t1) = self.camera_ray_cloud_span(world, omega)?;
+        let t = t0 + (t1 - t0) * rng.uniform();
+        let cos_c = omega.dot(cam.forward);
+        let p_omega = 1.0 / (cos_c * cos_c * cos_c * 4.0 * tw * tw);
+        Some((cam.position + omega * t, t, p_omega / (t * t * (t1 - t0))))
+    }
+
+    /// The volume estimate at a scattering: light scattered at
+    /// `photon.position` toward a point y drawn on a camera ray, weighted
+    /// by F·e^−τ·σ(y)/r², then y's local estimate. The photon's own next
+    /// scattering shares that path by the balance heuristic
+    /// (`scattered_volume_density`).
+    fn volume_estimate_from_scatter(&self, world: &World, photon: &Photon, layer: usize, rng: &mut dyn Uniform, sink: &mut HistorySink) {
+        let Some((point, t, p_cam)) = self.camera_volume_point(world, rng) else { return };
+        let Some(layer_y) = world.medium.layer_at(point.z) else { return };
+        let sigma = world.medium.sigma_at(point.z);
+        let a = photon.position;
+        let to_y = point - a;
+        let r = to_y.length();
+        let reach_m = (world.max_time_s - photon.time_s) * world.speed_m_per_s;
+        if sigma <= 0.0 || r <= 0.0 || r + t - world.camera.aperture_radius_m > reach_m {
+            return;
+        }
+        let u = to_y / r;
+        if world.geometry.intersect(a, u, r).is_some() {
+            return;
+        }
+        let tau = world.medium.optical_depth(a, u, r);
+        let attenuation = sigma * (-tau).exp() / (r * r);
+        let l = &world.medium.layers[layer];
+        let p_nat = l.phase.matrix(photon.direction.dot(u).clamp(-1.0, 1.0)).f11 * attenuation;
+        let mut at_y = Photon { time_s: photon.time_s + r / world.speed_m_per_s, path_m: photon.path_m + r, ..*photon };
+        let intensity = super::transport::scatter_into(&mut at_y, l.phase.as_ref(), u);
+        at_y.position = point;
+        // I′·e^−τ·σ(y)/r² over p_cam, times the camera share p_cam/(p_cam + p_nat).
+        at_y.weight_j = photon.weight_j * l.single_scattering_albedo * intensity * attenuation / (p_cam + p_nat);
+        self.scatter_into_aperture(world, &at_y, layer_y, 1.0, rng, sink);
+    }
+
     /// Whether `s` is a point the surface estimate can draw: inside the
     /// detector's tangent rectangle and the first surface on the ray from
     /// the lens centre.
@@ -279,6 +446,16 @@ impl Estimator for SemiAnalytic {
         if let (true, Interaction::Scatter { layer }) = (surface_estimates, event) {
             self.surface_estimate(world, photon, layer, rng, sink);
         }
+        // The volume estimates start where the photon is, seen or not: the
+        // photon's own next scattering, which may be in view, shares them.
+        let volume = world.window.map_or(VolumeEstimate::Off, |w| w.volume_estimate);
+        match (volume, event) {
+            (VolumeEstimate::All, Interaction::Scatter { layer }) => self.volume_estimate_from_scatter(world, photon, layer, rng, sink),
+            (VolumeEstimate::Reflections | VolumeEstimate::All, Interaction::Reflect { surface, normal }) => {
+                self.volume_estimate(world, photon, surface, normal, rng, sink)
+            }
+            _ => {}
+        }
         if !self.in_view(world, a) {
             return;
         }
@@ -291,24 +468,21 @@ impl Estimator for SemiAnalytic {
                 natural_share = 1.0 - camera_share(self.camera_area_density(world, a, normal), p_nat);
             }
         }
-        match event {
-            Interaction::Scatter { layer } => {
-                let d = photon.direction;
-                let Some(sample) = self.sample_for_scatter(world, layer, a, d, rng) else { return };
-                let l = &world.medium.layers[layer];
-                // Scattering plane rotation, then the phase matrix (in sr⁻¹).
-                let w = sample.direction;
-                let n = d.cross(photon.reference);
-                let (cp, sp) = stokes::azimuth_cs(w, photon.reference, n);
-                let mu = d.dot(w).clamp(-1.0, 1.0);
-                let f = l.phase.matrix(mu);
-                let s = f.apply(stokes::rotate_reference_cs(photon.stokes, cp, sp));
-                let m_plane = photon.reference * cp + n * sp;
-                let sin_t = (1.0 - mu * mu).max(0.0).sqrt();
-                let m_new = stokes::perpendicular_part(m_plane * mu - d * sin_t, w);
-                let energy = photon.weight_j * l.single_scattering_albedo * sample.inv_pdf_sr;
-                self.score(world, photon, &sample, s, m_new, energy, photon.scatterings + 1, sink);
+        if let (VolumeEstimate::Reflections | VolumeEstimate::All, Interaction::Scatter { .. }) = (volume, event) {
+            let p_nat = match (photon.last_reflection, photon.last_scatter, volume) {
+                (Some(origin), _, _) => Some(natural_volume_density(world, origin.position, origin.normal, a)),
+                (None, Some(origin), VolumeEstimate::All) => Some(scattered_volume_density(world, origin.position, origin.arrival_direction, origin.layer, a)),
+                _ => None,
+            };
+            if let Some(p_nat) = p_nat {
+                let p_cam = self.camera_volume_density(world, a);
+                if p_cam > 0.0 {
+                    natural_share = 1.0 - camera_share(p_cam, p_nat);
+                }
             }
+        }
+        match event {
+            Interaction::Scatter { layer } => self.scatter_into_aperture(world, photon, layer, natural_share, rng, sink),
             Interaction::Reflect { surface, normal } => {
                 self.reflect_into_aperture(world, photon, surface, normal, natural_share * photon.weight_j, photon.scatterings, rng, sink);
             }
@@ -324,6 +498,38 @@ impl Estimator for SemiAnalytic {
     }
 }
 
+/// How far the volume estimate looks along a camera ray for the first surface, m.
+const VOLUME_REACH_M: f64 = 1e7;
+
+/// Volume density (m⁻³) with which a photon reflected at `x` (Lambertian,
+/// normal `n` on its side) has its next interaction at `y`:
+/// (cos θ_x/π)·σ(y)·e^−τ(x→y)/r². Forced collisions change the density and
+/// the weight together, so their product, which the balance heuristic
+/// needs, is the same.
+fn natural_volume_density(world: &World, x: DVec3, n: DVec3, y: DVec3) -> f64 {
+    let to_y = y - x;
+    let r = to_y.length();
+    let u = to_y / r;
+    let cos_x = n.dot(u);
+    if cos_x <= 0.0 {
+        return 0.0;
+    }
+    let tau = world.medium.optical_depth(x, u, r);
+    cos_x / PI * world.medium.sigma_at(y.z) * (-tau).exp() / (r * r)
+}
+
+/// The balance-heuristic density of a photon scattered at `x` (arriving
+/// along `d`, in `layer`) having its next interaction at `y`:
+/// F11·σ(y)·e^−τ/r². As for the surface estimate, F11 stands in for the
+/// polarized density; both sides of the heuristic use this same function.
+fn scattered_volume_density(world: &World, x: DVec3, d: DVec3, layer: usize, y: DVec3) -> f64 {
+    let to_y = y - x;
+    let r = to_y.length();
+    let u = to_y / r;
+    let tau = world.medium.optical_depth(x, u, r);
+    world.medium.layers[layer].phase.matrix(d.dot(u).clamp(-1.0, 1.0)).f11 * world.medium.sigma_at(y.z) * (-tau).exp() / (r * r)
+}
+
 /// Balance-heuristic share p_cam/(p_cam + p_nat) of the camera-side
 /// sampler for a path that the photon could also have flown itself.
 fn camera_share(p_cam: f64, p_nat: f64) -> f64 {
@@ -333,6 +539,7 @@ fn camera_share(p_cam: f64, p_nat: f64) -> f64 {
         0.0
     }
 }
+
 
 /// Adapts a `&mut dyn Uniform` to the generic samplers.
 struct DynUniform<'a>(&'a mut dyn Uniform);

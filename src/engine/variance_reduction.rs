@@ -23,7 +23,7 @@
 //! (`local_estimate::SemiAnalytic::via_surface`).
 
 use super::source::Uniform;
-use crate::scene::{ForcedCollision, VarianceReduction};
+use crate::scene::{ForcedCollision, VarianceReduction, VolumeEstimate};
 use glam::DVec3;
 use serde::Serialize;
 use std::f64::consts::PI;
@@ -63,6 +63,7 @@ pub struct WeightWindow {
     pub receiver_bias: f64,
     pub cone_cos: f64,
     pub surface_estimate: bool,
+    pub volume_estimate: VolumeEstimate,
 }
 
 impl WeightWindow {
@@ -75,6 +76,9 @@ impl WeightWindow {
             receiver_bias: vr.receiver_bias,
             cone_cos: vr.receiver_cone_half_angle_rad.cos(),
             surface_estimate: vr.surface_estimate,
+            // The natural density the estimate is balanced against assumes
+            // unbiased directions.
+            volume_estimate: if vr.receiver_bias > 0.0 { VolumeEstimate::Off } else { vr.volume_estimate },
         }
     }
 

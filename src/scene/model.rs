@@ -54,6 +54,21 @@ pub struct VarianceReduction {
     /// double local estimate), in place of the reflection estimate of
     /// photons that really fly from a scattering to such a point.
     pub surface_estimate: bool,
+    /// Where to also estimate the light that reaches a scattering point
+    /// seen by the camera and is scattered into the aperture (the volume
+    /// estimate, drawn from the camera side).
+    pub volume_estimate: VolumeEstimate,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VolumeEstimate {
+    Off,
+    /// From every surface reflection (light a target sends back through the fog).
+    #[default]
+    Reflections,
+    /// From every reflection and every scattering.
+    All,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
@@ -77,6 +92,7 @@ impl Default for VarianceReduction {
             receiver_bias: 0.0,
             receiver_cone_half_angle_rad: 5f64.to_radians(),
             surface_estimate: true,
+            volume_estimate: VolumeEstimate::Reflections,
         }
     }
 }
@@ -84,7 +100,7 @@ impl Default for VarianceReduction {
 impl VarianceReduction {
     /// Plain local estimate: no forced collisions, no biasing, no window.
     pub fn off() -> Self {
-        Self { forced_collision: ForcedCollision::Off, roulette_below: 0.0, survival_weight: 0.0, split_above: f64::INFINITY, receiver_bias: 0.0, surface_estimate: false, ..Self::default() }
+        Self { forced_collision: ForcedCollision::Off, roulette_below: 0.0, survival_weight: 0.0, split_above: f64::INFINITY, receiver_bias: 0.0, surface_estimate: false, volume_estimate: VolumeEstimate::Off, ..Self::default() }
     }
 }
 

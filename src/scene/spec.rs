@@ -313,4 +313,5 @@ pub struct VarianceReductionSpec {
     pub receiver_bias: Opt<f64>,
     pub receiver_cone_deg: Opt<f64>,
     pub surface_estimate: Opt<bool>,
+    pub volume_estimate: Opt<crate::scene::VolumeEstimate>,
 }
