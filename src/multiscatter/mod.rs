@@ -14,9 +14,13 @@
 //! approximation of [`SmallAngleDouble`]. `write_files` writes the CSV, SVG
 //! and JSON outputs of `undique multiscatter` (docs/multiple-scattering.md).
 
+mod orders;
+mod pvc;
 mod small_angle;
 mod svg;
 
+pub use orders::GaussianOrders;
+pub use pvc::{lobe_width_rad, NearBackscatter, PvcModel, PvcProfile};
 pub use small_angle::SmallAngleDouble;
 pub use svg::ratio_plot_svg;
 
@@ -328,7 +332,7 @@ impl FovTally {
                 FovCurves { single_j: single, total_j: total, ratio, double_ratio: double }
             })
             .collect();
-        RatioTable { layout: self.layout.clone(), histories, fovs }
+        RatioTable { layout: self.layout.clone(), histories, fovs, models: Vec::new() }
     }
 }
 
@@ -393,6 +397,19 @@ pub struct FovCurves {
     pub double_ratio: Vec<Estimate>,
 }
 
+/// An analytic model's curves on the table's cells (NaN outside the cloud).
+#[derive(Clone, Debug, Serialize)]
+pub struct ModelCurves {
+    /// Column and JSON key prefix, e.g. `pvc`.
+    pub key: String,
+    /// Legend text.
+    pub label: String,
+    /// `ratio[fov][cell]`: the model's total over single scattering.
+    pub ratio: Vec<Vec<f64>>,
+    /// The model's double-scattering part, where it has one.
+    pub double_ratio: Option<Vec<Vec<f64>>>,
+}
+
 /// The result: curves for every field of view over the range cells.
 #[derive(Clone, Debug, Serialize)]
 pub struct RatioTable {
@@ -400,6 +417,9 @@ pub struct RatioTable {
     pub histories: u64,
     /// In the order of `layout.fov_mrad`.
     pub fovs: Vec<FovCurves>,
+    /// Analytic models to write and plot next to the Monte Carlo (empty from
+    /// [`FovTally::table`]; `undique multiscatter` adds them).
+    pub models: Vec<ModelCurves>,
 }
 
 impl RatioTable {
@@ -409,12 +429,18 @@ impl RatioTable {
     }
 
     /// CSV text: penetration depth of each in-cloud cell, then per field of
-    /// view its single and total energies (J), the ratio and its error.
+    /// view its single and total energies (J), the ratio and its error; then,
+    /// per model and field of view, the model's ratio (`<key>_ratio_<fov>mrad`).
     pub fn to_csv(&self) -> String {
         let mut out = String::from("depth_m");
         for f in &self.layout.fov_mrad {
             for col in ["single_j", "total_j", "ratio", "ratio_stderr"] {
                 out.push_str(&format!(",{col}_{f}mrad"));
+            }
+        }
+        for m in &self.models {
+            for f in &self.layout.fov_mrad {
+                out.push_str(&format!(",{}_ratio_{f}mrad", m.key));
             }
         }
         out.push('\n');
@@ -425,6 +451,11 @@ impl RatioTable {
                 let r = c.ratio[k];
                 out.push_str(&format!(",{:e},{:e},{},{}", c.single_j[k].value, c.total_j[k].value, finite_or_empty(r.value), finite_or_empty(r.stderr)));
             }
+            for m in &self.models {
+                for curve in &m.ratio {
+                    out.push_str(&format!(",{}", finite_or_empty(curve.get(k).copied().unwrap_or(f64::NAN))));
+                }
+            }
             out.push('\n');
         }
         out
@@ -432,7 +463,8 @@ impl RatioTable {
 
     /// The ratio of each field of view in the in-cloud cells that end nearest
     /// to each of `depths_m`, as JSON rows; `model[f][cell]`, when given, is a
-    /// model's double/single ratio to list next to the Monte Carlo one.
+    /// model's double/single ratio to list next to the Monte Carlo one. Each
+    /// of `self.models` adds `<key>_ratio` (and `<key>_double_ratio`).
     pub fn rows_at(&self, depths_m: &[f64], model: Option<&[Vec<f64>]>) -> Vec<serde_json::Value> {
         let mut rows = Vec::new();
         for &d in depths_m {
@@ -445,7 +477,8 @@ impl RatioTable {
                 .enumerate()
                 .map(|(i, (f, c))| {
                     let model_value = model.and_then(|m| m.get(i)).and_then(|m| m.get(k)).copied().unwrap_or(f64::NAN);
-                    serde_json::json!({
+                    let at = |curves: &[Vec<f64>]| json_number(curves.get(i).and_then(|c| c.get(k)).copied().unwrap_or(f64::NAN));
+                    let mut row = serde_json::json!({
                         "fov_mrad": f,
                         "ratio": json_number(c.ratio[k].value),
                         "ratio_stderr": json_number(c.ratio[k].stderr),
@@ -455,7 +488,14 @@ impl RatioTable {
                         "single_j": c.single_j[k].value,
                         "total_j": c.total_j[k].value,
                         "total_effective_events": c.total_j[k].effective_events(),
-                    })
+                    });
+                    for m in &self.models {
+                        row[format!("{}_ratio", m.key)] = at(&m.ratio);
+                        if let Some(d) = &m.double_ratio {
+                            row[format!("{}_double_ratio", m.key)] = at(d);
+                        }
+                    }
+                    row
                 })
                 .collect();
             rows.push(serde_json::json!({
