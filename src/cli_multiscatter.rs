@@ -9,7 +9,7 @@ use clap::Args;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use undique::engine::{self, ApertureSampling, EngineError, Mode, RenderOptions};
-use undique::multiscatter::{self, FovTally, MultiscatterError, RatioTable, SmallAngleDouble};
+use undique::multiscatter::{self, FovTally, GaussianOrders, ModelCurves, MultiscatterError, PvcModel, RatioTable, SmallAngleDouble};
 use undique::output::OutputError;
 use undique::scene::{self, Scene, SceneError};
 
@@ -94,7 +94,8 @@ fn run_inner(args: &MultiscatterArgs) -> Result<(), RunError> {
     let opts = RenderOptions { photons: args.photons, seed: args.seed, threads: args.threads };
     eprintln!("rendering {} photons (semi-analytic estimator) ...", args.photons);
     let result = engine::render_with(&scene, &opts, Mode::SemiAnalytic(ApertureSampling::Auto), &mut [&mut tally], None)?;
-    let table = tally.table(result.photons);
+    let mut table = tally.table(result.photons);
+    table.models = analytic_models(&scene, &table);
 
     let case = case_properties(&scene);
     let model = small_angle_curves(&scene, &table);
@@ -115,6 +116,7 @@ fn run_inner(args: &MultiscatterArgs) -> Result<(), RunError> {
         "cell_depth_m": cell_width_m(&table),
         "ratio_at_depths": table.rows_at(&TABLE_DEPTHS_M, model.as_deref()),
         "small_angle_model": "double/single from the small-angle double-scattering approximation with the cloud's phase function (undique::multiscatter::SmallAngleDouble)",
+        "analytic_models": analytic_model_notes(&scene),
         "files": { "csv": multiscatter::RATIO_CSV, "svg": multiscatter::RATIO_SVG },
     });
     let title = format!("{}: total / single scattering ({} photons)", scene.name, result.photons);
@@ -174,6 +176,76 @@ fn small_angle_curves(scene: &Scene, table: &RatioTable) -> Option<Vec<Vec<f64>>
     Some(curves)
 }
 
+/// Hogan's PVC model and the explicit Gaussian-lobe orders on the table's
+/// cells, when the scene is a uniform particle cloud lit by a beam.
+fn analytic_models(scene: &Scene, table: &RatioTable) -> Vec<ModelCurves> {
+    let Some(pvc) = PvcModel::for_scene(scene) else { return Vec::new() };
+    let orders = GaussianOrders { droplet_shape: true, ..GaussianOrders::new(pvc.extinction_per_m, pvc.base_range_m, pvc.divergence_rad, pvc.lobe_rad) };
+    let l = &table.layout;
+    let depth_max = l.cloud_top_range_m - l.cloud_base_range_m;
+    let on_cells = |profile: &dyn Fn(f64) -> multiscatter::PvcProfile| -> Vec<Vec<f64>> {
+        l.fov_mrad
+            .iter()
+            .map(|f| {
+                let p = profile(1e-3 * f);
+                (0..l.cells())
+                    .map(|k| {
+                        if !l.cell_in_cloud(k) {
+                            return f64::NAN;
+                        }
+                        let from = (l.cell_edges_range_m[k] - l.cloud_base_range_m).max(0.0);
+                        let to = (l.cell_edges_range_m[k + 1] - l.cloud_base_range_m).min(depth_max);
+                        p.cell_average(pvc.extinction_per_m, pvc.base_range_m, from, to)
+                    })
+                    .collect()
+            })
+            .collect()
+    };
+    let double = l
+        .fov_mrad
+        .iter()
+        .map(|f| {
+            (0..l.cells())
+                .map(|k| {
+                    if !l.cell_in_cloud(k) {
+                        return f64::NAN;
+                    }
+                    let from = (l.cell_edges_range_m[k] - l.cloud_base_range_m).max(0.0);
+                    let to = (l.cell_edges_range_m[k + 1] - l.cloud_base_range_m).min(depth_max);
+                    pvc.second_order_cell_ratio(1e-3 * f, from, to)
+                })
+                .collect()
+        })
+        .collect();
+    vec![
+        ModelCurves {
+            key: "pvc".into(),
+            label: "Hogan PVC model\n(Mie shape near 180°)".into(),
+            ratio: on_cells(&|fov| pvc.profile(fov, depth_max)),
+            double_ratio: Some(double),
+        },
+        ModelCurves {
+            key: "explicit_orders".into(),
+            label: "explicit orders\n(Hogan droplet fit)".into(),
+            ratio: on_cells(&|fov| orders.profile(fov, depth_max, 3.0)),
+            double_ratio: None,
+        },
+    ]
+}
+
+/// What the analytic model columns are, for the summary.
+fn analytic_model_notes(scene: &Scene) -> serde_json::Value {
+    let Some(pvc) = PvcModel::for_scene(scene) else { return serde_json::Value::Null };
+    serde_json::json!({
+        "pvc": "Hogan (2008, Part I) photon variance-covariance small-angle model, all orders, near-180° shape from the cloud's phase function (undique::multiscatter::PvcModel); pvc_double_ratio is its first order in forward scatterings",
+        "explicit_orders": "the same Gaussian-lobe small-angle physics summed order by order (Eloranta 1998 formulation, Hogan's -explicit), with Hogan's two-Gaussian droplet fit near 180° (undique::multiscatter::GaussianOrders)",
+        "lobe_width_rad": pvc.lobe_rad,
+        "divergence_rms_rad": pvc.divergence_rad,
+        "extinction_per_m": pvc.extinction_per_m,
+        "base_range_m": pvc.base_range_m,
+    })
+}
+
 fn cell_width_m(table: &RatioTable) -> f64 {
     let e = &table.layout.cell_edges_range_m;
     if e.len() >= 2 { e[1] - e[0] } else { 0.0 }
@@ -207,6 +279,18 @@ fn print_report(scene: &Scene, r: &engine::RenderResult, table: &RatioTable, mod
             for (c, m) in table.fovs.iter().zip(model) {
                 let e = c.double_ratio[k];
                 line.push_str(&format!(" {:>18}", format!("{:.3}±{:.3}|{:.3}", e.value, e.stderr, m[k])));
+            }
+            println!("{line}");
+        }
+    }
+    for m in &table.models {
+        println!("total/single, {}:", m.label.replace('\n', " "));
+        println!("{header}");
+        for &d in &TABLE_DEPTHS_M {
+            let Some(k) = table.layout.cell_ending_at(d) else { continue };
+            let mut line = format!("{:>10.1}", table.layout.cell_depth_m(k));
+            for curve in &m.ratio {
+                line.push_str(&format!(" {:>18}", format!("{:.3}", curve[k])));
             }
             println!("{line}");
         }

@@ -1,7 +1,9 @@
 //! The ratio plot of `undique multiscatter` as a hand-written SVG: total over
 //! single scattering versus penetration depth, one curve per field of view,
 //! with ±1σ error bars, on a log axis when the ratios span more than a
-//! decade. SVG is plain text, so no plotting crate is needed.
+//! decade. Analytic models (`RatioTable::models`) are drawn as dashed or
+//! dotted lines in the colour of their field of view. SVG is plain text, so
+//! no plotting crate is needed.
 
 use super::RatioTable;
 use std::fmt::Write;
@@ -14,6 +16,8 @@ const TOP: f64 = 50.0;
 const BOTTOM: f64 = 70.0;
 /// Distinguishable on white and in grey-scale print (Okabe–Ito palette).
 const COLOURS: [&str; 8] = ["#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000", "#F0E442"];
+/// Dash patterns of the model curves, in the order of `RatioTable::models`.
+const DASHES: [&str; 3] = ["7 4", "2 3", "10 3 2 3"];
 
 /// Tick positions covering [lo, hi] with a 1-2-5 step, about `target` of them.
 fn ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
@@ -54,6 +58,16 @@ pub fn ratio_plot_svg(table: &RatioTable, title: &str) -> String {
             if r.is_finite() {
                 y_hi = y_hi.max(r);
                 y_lo = y_lo.min(r);
+            }
+        }
+    }
+    for m in &table.models {
+        for curve in &m.ratio {
+            for &k in &cells {
+                if let Some(&r) = curve.get(k).filter(|r| r.is_finite()) {
+                    y_hi = y_hi.max(r);
+                    y_lo = y_lo.min(r);
+                }
             }
         }
     }
@@ -153,6 +167,23 @@ pub fn ratio_plot_svg(table: &RatioTable, title: &str) -> String {
             let _ = writeln!(s, r#"<polyline fill="none" stroke="{colour}" stroke-width="1.8" points="{}"/>"#, path.join(" "));
         }
     }
+    for (j, m) in table.models.iter().enumerate() {
+        for (i, curve) in m.ratio.iter().enumerate() {
+            let colour = COLOURS[i % COLOURS.len()];
+            let path: Vec<String> = cells
+                .iter()
+                .filter_map(|&k| curve.get(k).filter(|r| r.is_finite()).map(|&r| format!("{:.2},{:.2}", px(layout.cell_depth_m(k)), py(r))))
+                .collect();
+            if !path.is_empty() {
+                let _ = writeln!(
+                    s,
+                    r#"<path fill="none" stroke="{colour}" stroke-width="1.4" stroke-dasharray="{}" d="M{}"/>"#,
+                    DASHES[j % DASHES.len()],
+                    path.join(" L")
+                );
+            }
+        }
+    }
     let _ = writeln!(s, "</g>");
 
     // Legend.
@@ -168,6 +199,18 @@ pub fn ratio_plot_svg(table: &RatioTable, title: &str) -> String {
     let note_y = TOP + 55.0 + 22.0 * layout.fov_mrad.len() as f64 + 10.0;
     let _ = writeln!(s, r#"<text x="{lx:.2}" y="{note_y:.2}" font-size="11">bars: ±1 standard error</text>"#);
     let _ = writeln!(s, r#"<text x="{lx:.2}" y="{:.2}" font-size="11">{} photons</text>"#, note_y + 15.0, table.histories);
+    for (j, m) in table.models.iter().enumerate() {
+        let y = note_y + 40.0 + 30.0 * j as f64;
+        let _ = writeln!(
+            s,
+            r##"<line x1="{lx:.2}" y1="{y:.2}" x2="{:.2}" y2="{y:.2}" stroke="#333" stroke-width="1.4" stroke-dasharray="{}"/>"##,
+            lx + 28.0,
+            DASHES[j % DASHES.len()]
+        );
+        for (n, line) in m.label.split('\n').enumerate() {
+            let _ = writeln!(s, r#"<text x="{:.2}" y="{:.2}" font-size="11">{}</text>"#, lx + 34.0, y + 4.0 + 13.0 * n as f64, escape(line));
+        }
+    }
     let _ = writeln!(s, "</svg>");
     s
 }
