@@ -10,8 +10,15 @@
 //!   double-scattering approximation (the second-order term of the
 //!   Eloranta-type models), evaluated with the same phase function.
 //!
+//! * Hogan's small-angle PVC model (all orders), evaluated here with the
+//!   cloud's own phase function, starts at 1, grows with the field of view,
+//!   has a double-scattering part close to the small-angle approximation
+//!   near the base, and lies below the Monte Carlo there by what its
+//!   Gaussian forward lobe leaves out.
+//!
 //! No comparison with a published number is made: none could be
-//! established well enough to test against (docs/multiple-scattering.md).
+//! established well enough to test against (docs/multiple-scattering.md);
+//! the published models are re-implemented instead.
 //! One semi-analytic render (fixed seed) feeds all checks; tolerances come
 //! from the estimator's standard errors, at most 4σ (plus, for the
 //! approximation, an allowance for what it neglects).
@@ -21,7 +28,7 @@ use std::f64::consts::PI;
 use std::process::Command;
 use std::sync::OnceLock;
 use undique::engine::{render_with, ApertureSampling, Mode, RenderOptions};
-use undique::multiscatter::{Estimate, FovTally, MultiscatterError, RatioTable, SmallAngleDouble};
+use undique::multiscatter::{Estimate, FovTally, GaussianOrders, MultiscatterError, PvcModel, RatioTable, SmallAngleDouble};
 use undique::optics::phase;
 use undique::scene::{Emitter, PulseShape, Scene};
 
@@ -232,6 +239,89 @@ fn double_scattering_matches_the_small_angle_approximation_near_the_base() {
     assert_eq!(checked, 8, "two 30 m cells times four fields");
 }
 
+/// Penetration depths [from, to] of a table cell.
+fn cell_depths(t: &RatioTable, k: usize) -> (f64, f64) {
+    let l = &t.layout;
+    ((l.cell_edges_range_m[k] - l.cloud_base_range_m).max(0.0), l.cell_edges_range_m[k + 1] - l.cloud_base_range_m)
+}
+
+#[test]
+fn pvc_model_starts_at_one_and_grows_with_depth_and_field_of_view() {
+    let scene = common::scene(SCENE_TOML);
+    let model = PvcModel::for_scene(&scene).expect("a uniform Mie cloud lit by a beam");
+    let fovs: Vec<f64> = FOVS_MRAD.iter().map(|f| 1e-3 * f).collect();
+    let profiles: Vec<_> = fovs.iter().map(|&f| model.profile(f, 300.0)).collect();
+    for (p, fov) in profiles.iter().zip(FOVS_MRAD) {
+        let base = p.cell_average(model.extinction_per_m, model.base_range_m, 0.0, 3.0);
+        eprintln!("PVC {fov} mrad: 0-3 m {base:.4}, 15 m {:.3}, 60 m {:.3}, 30 m {:.3}, 150 m {:.3}, 300 m {:.3}", p.at(15.0), p.at(60.0), p.at(30.0), p.at(150.0), p.at(300.0));
+        assert!((1.0..1.03).contains(&base), "{fov} mrad: ratio {base} in the first 3 m");
+        assert!(p.at(60.0) > p.at(15.0) + 0.02 && p.at(300.0) > p.at(60.0), "{fov} mrad: not growing with depth");
+    }
+    for d in [15.0, 30.0, 60.0, 90.0, 150.0, 210.0, 300.0] {
+        for f in 1..fovs.len() {
+            let (narrow, wide) = (profiles[f - 1].at(d), profiles[f].at(d));
+            // The two widest fields see the same light until the photons
+            // spread past the 2.5 mrad footprint (about 30 m in).
+            let margin = if d > 40.0 { 0.02 * narrow } else { -1e-9 };
+            assert!(wide > narrow + margin, "{d} m: {} mrad {wide:.4} not above {} mrad {narrow:.4}", FOVS_MRAD[f], FOVS_MRAD[f - 1]);
+        }
+    }
+}
+
+#[test]
+fn pvc_double_scattering_part_is_close_to_the_small_angle_approximation_near_the_base() {
+    // Both are the order-2 return of small-angle scattering followed by a
+    // backscatter, weighted by the near-180° shape. PVC has a Gaussian lobe
+    // of width λ/(π r_eff) carrying half the extinction; the approximation
+    // integrates the whole Mie phase function (geometric-optics forward
+    // scattering included), which the wide fields catch near the base.
+    let scene = common::scene(SCENE_TOML);
+    let model = PvcModel::for_scene(&scene).expect("model");
+    let cloud = &scene.clouds[0];
+    let sigma = cloud.profile.coeffs_per_m[0];
+    let sad = SmallAngleDouble::new(phase::build(&cloud.phase).as_ref(), false);
+    for (from, to) in [(0.0, 15.0), (15.0, 30.0)] {
+        for fov in FOVS_MRAD {
+            let pvc = model.second_order_cell_ratio(1e-3 * fov, from, to);
+            let approx = sad.cell_ratio(sigma, sigma * cloud.single_scattering_albedo, model.base_range_m, 1e-3 * fov, from, to);
+            eprintln!("{fov} mrad, {from:.0}-{to:.0} m: PVC double/single {pvc:.4}, small-angle approximation {approx:.4} ({:+.1} %)", 100.0 * (pvc / approx - 1.0));
+            assert!((pvc / approx - 1.0).abs() < 0.25, "{fov} mrad, {from}-{to} m: PVC {pvc:.4} vs approximation {approx:.4}");
+        }
+    }
+}
+
+#[test]
+fn small_angle_models_lie_below_the_monte_carlo_near_the_base_by_what_they_neglect() {
+    // The models leave out the geometric-optics half of the forward
+    // scattering and the wide-angle paths: their excess R − 1 may fall
+    // short of the Monte Carlo's, by less than 35 % in the first 60 m (and
+    // the Monte Carlo, 4σ aside, must not lie below them).
+    let run = run();
+    let coarse = &run.coarse;
+    let pvc = PvcModel::for_scene(&run.scene).expect("model");
+    let orders = GaussianOrders { droplet_shape: true, samples: 2048, ..GaussianOrders::new(pvc.extinction_per_m, pvc.base_range_m, pvc.divergence_rad, pvc.lobe_rad) };
+    let mut checked = 0;
+    for k in coarse.cloud_cells() {
+        let (from, to) = cell_depths(coarse, k);
+        if to > 61.0 {
+            continue;
+        }
+        for (f, fov) in FOVS_MRAD.iter().enumerate() {
+            let mc = coarse.fovs[f].ratio[k];
+            let p = pvc.cell_ratio(1e-3 * fov, from, to);
+            let o = orders.cell_ratio(1e-3 * fov, from, to, 6);
+            eprintln!("{fov} mrad, {from:.0}-{to:.0} m: Monte Carlo {:.4} ± {:.4}, PVC {p:.4}, explicit orders {o:.4}", mc.value, mc.stderr);
+            for (name, m) in [("PVC", p), ("explicit orders", o)] {
+                let slack = 4.0 * mc.stderr;
+                assert!(m - 1.0 <= mc.value - 1.0 + slack, "{fov} mrad, {from:.0}-{to:.0} m: {name} {m:.4} above the Monte Carlo {mc:?}");
+                assert!(m - 1.0 >= 0.65 * (mc.value - 1.0) - slack, "{fov} mrad, {from:.0}-{to:.0} m: {name} {m:.4} far below the Monte Carlo {mc:?}");
+            }
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 8, "two 30 m cells times four fields");
+}
+
 #[test]
 fn bad_fields_of_view_are_clear_errors() {
     let scene = common::scene(SCENE_TOML);
@@ -261,13 +351,24 @@ fn command_writes_csv_plot_and_summary_and_rejects_bad_input() {
     assert!(stdout.contains("ms_ratio.csv") && stdout.contains("ms_ratio.svg"), "{stdout}");
     let csv = std::fs::read_to_string(dir.path().join("ms_ratio.csv")).expect("csv");
     let header = csv.lines().next().expect("header");
-    assert_eq!(header, "depth_m,single_j_1mrad,total_j_1mrad,ratio_1mrad,ratio_stderr_1mrad,single_j_5mrad,total_j_5mrad,ratio_5mrad,ratio_stderr_5mrad");
+    assert_eq!(
+        header,
+        "depth_m,single_j_1mrad,total_j_1mrad,ratio_1mrad,ratio_stderr_1mrad,single_j_5mrad,total_j_5mrad,ratio_5mrad,ratio_stderr_5mrad,\
+         pvc_ratio_1mrad,pvc_ratio_5mrad,explicit_orders_ratio_1mrad,explicit_orders_ratio_5mrad"
+    );
     assert_eq!(csv.lines().count(), 1 + 20, "20 cells of 15 m in the 300 m cloud");
     let svg = std::fs::read_to_string(dir.path().join("ms_ratio.svg")).expect("svg");
     assert!(svg.starts_with("<?xml") && svg.trim_end().ends_with("</svg>") && svg.matches("<polyline").count() == 2);
+    assert_eq!(svg.matches("stroke-dasharray=\"7 4\"").count(), 2 + 1, "a dashed PVC curve per field and its legend line");
     let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("ms_summary.json")).expect("json")).expect("valid json");
     assert_eq!(summary["photons"], 20000);
     assert!((summary["case"]["optical_depth"].as_f64().unwrap() - 5.25).abs() < 1e-9);
+    let row = &summary["ratio_at_depths"][3]["fovs"][1];
+    assert_eq!(summary["ratio_at_depths"][3]["requested_depth_m"], 150.0);
+    let pvc = row["pvc_ratio"].as_f64().expect("PVC ratio at 150 m");
+    let orders = row["explicit_orders_ratio"].as_f64().expect("explicit-orders ratio at 150 m");
+    assert!(row["pvc_double_ratio"].as_f64().is_some());
+    assert!((3.0..8.0).contains(&pvc) && (3.0..8.0).contains(&orders), "5 mrad at 150 m: PVC {pvc}, orders {orders}");
 
     for bad in [&["--fov-mrad", "1,1"][..], &["--fov-mrad", "0.5,50"], &["--fov-mrad", "x"], &["--cell-bins", "0"]] {
         let out = Command::new(env!("CARGO_BIN_EXE_undique")).args(["multiscatter", "-n", "10"]).args(bad).output().expect("run undique");

@@ -414,6 +414,23 @@ mod tests {
     }
 
     #[test]
+    fn pvc_follows_the_explicit_orders_until_the_core_fills_the_footprint() {
+        // Same physics: while no cut is made the moments describe the whole
+        // distribution and (3) is the sum of the orders up to the Gaussian
+        // shape of the once-scattered part. Later the single halo Gaussian
+        // underrates the far wings, 1/⟨W⟩ < ⟨1/W⟩ (Jensen), so PVC stays below.
+        let m = model();
+        let orders = crate::multiscatter::GaussianOrders::new(m.extinction_per_m, m.base_range_m, m.divergence_rad, m.lobe_rad);
+        for fov in [0.5e-3, 1e-3, 2.5e-3, 5e-3] {
+            let p = m.profile(fov, 150.0);
+            let (near, exact) = (p.at(8.0), orders.ratio(fov, 8.0));
+            assert!((near - exact).abs() < 0.01 * exact, "{fov}: {near} vs {exact} at 8 m");
+            let (deep, exact) = (p.at(150.0), orders.ratio(fov, 150.0));
+            assert!(deep < exact && deep - 1.0 > 0.5 * (exact - 1.0), "{fov}: {deep} vs {exact} at 150 m");
+        }
+    }
+
+    #[test]
     fn step_size_hardly_matters() {
         let mut m = model();
         let fine = m.profile(2.5e-3, 150.0).at(150.0);
