@@ -11,8 +11,12 @@
 //! the S–T covariance, which matters because S and T share every
 //! single-scattering contribution. The doubly scattered energy D is kept
 //! the same way, for comparison with the small-angle double-scattering
-//! approximation of [`SmallAngleDouble`]. `write_files` writes the CSV, SVG
-//! and JSON outputs of `undique multiscatter` (docs/multiple-scattering.md).
+//! approximation of [`SmallAngleDouble`]. [`PvcModel`] (Hogan's
+//! photon variance–covariance model, all orders) and [`GaussianOrders`]
+//! (the same small-angle physics summed order by order, Eloranta's
+//! formulation) are the analytic all-orders references; their curves ride
+//! along in [`RatioTable::models`]. `write_files` writes the CSV, SVG and
+//! JSON outputs of `undique multiscatter` (docs/multiple-scattering.md).
 
 mod orders;
 mod pvc;
