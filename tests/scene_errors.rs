@@ -427,8 +427,12 @@ fn variance_reduction_settings_are_checked() {
     assert_invalid(&table("receiver_cone_deg = 120.5"), "variance_reduction.receiver_cone_deg", "120.5", 0);
     let e = parse_err(&table("forced_collision = \"sometimes\""));
     assert!(e.to_string().contains("sometimes") || e.to_string().contains("unknown variant"), "{e}");
+    let e = parse_err(&table("volume_estimate = \"everywhere\""));
+    assert!(e.to_string().contains("everywhere") || e.to_string().contains("unknown variant"), "{e}");
     let e = parse_err(&table("roulete_below = 0.1"));
     assert!(e.to_string().contains("roulete_below"), "{e}");
     let ok = parse_scene_str(&table("forced_collision = \"first\"\nsplit_above = inf\nreceiver_bias = 0.2"), FILE).expect("valid");
     assert!(ok.variance_reduction.split_above.is_infinite());
+    let all = parse_scene_str(&table("volume_estimate = \"all\""), FILE).expect("valid");
+    assert_eq!(all.variance_reduction.volume_estimate, undique::scene::VolumeEstimate::All);
 }
