@@ -221,19 +221,23 @@ fn energy_budget_closes_with_variance_reduction() {
     assert!((b.vr_weight_change_j / b.launched_j).abs() < 0.05);
 }
 
-/// Branch stacks and roulette draw from the chunk's stream, so thread count
-/// still cannot change a single bit.
+/// Branch stacks, roulette and the surface and volume estimates draw from
+/// the chunk's stream, so thread count still cannot change a single bit:
+/// with every technique pushed (the volume estimate is off with receiver
+/// bias) and with the defaults plus the volume estimate at every scattering.
 #[test]
 fn variance_reduction_is_deterministic_across_threads() {
-    let toml = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3) + "[variance_reduction]\nroulette_below = 0.5\nsplit_above = 2.0\nreceiver_bias = 0.3\n";
-    let sc = scene(&toml);
-    let mode = Mode::SemiAnalytic(ApertureSampling::Auto);
-    let runs: Vec<RenderResult> = [1, 3]
-        .iter()
-        .map(|&t| render_with(&sc, &RenderOptions { photons: 30_000, seed: 9, threads: Some(t) }, mode, &mut [], None).expect("render"))
-        .collect();
-    assert!(runs[0].cube.iter().zip(&runs[1].cube).all(|(a, b)| a.to_bits() == b.to_bits()));
-    assert_eq!(runs[0].variance_reduction, runs[1].variance_reduction);
+    for table in ["roulette_below = 0.5\nsplit_above = 2.0\nreceiver_bias = 0.3\n", "volume_estimate = \"all\"\n"] {
+        let toml = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3) + "[variance_reduction]\n" + table;
+        let sc = scene(&toml);
+        let mode = Mode::SemiAnalytic(ApertureSampling::Auto);
+        let runs: Vec<RenderResult> = [1, 3]
+            .iter()
+            .map(|&t| render_with(&sc, &RenderOptions { photons: 30_000, seed: 9, threads: Some(t) }, mode, &mut [], None).expect("render"))
+            .collect();
+        assert!(runs[0].cube.iter().zip(&runs[1].cube).all(|(a, b)| a.to_bits() == b.to_bits()), "{table}");
+        assert_eq!(runs[0].variance_reduction, runs[1].variance_reduction);
+    }
 }
 
 /// The surface (double local) estimate against the plain local estimate:
