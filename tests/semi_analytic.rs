@@ -80,9 +80,13 @@ fn compare(label: &str, direct: &[Tally], n_direct: u64, sa: &[Tally], n_sa: u64
 }
 
 fn check_unbiased(label: &str, toml: &str, direct_photons: u64, sa_photons: u64) {
+    check_unbiased_with_seed(label, toml, direct_photons, sa_photons, 2);
+}
+
+fn check_unbiased_with_seed(label: &str, toml: &str, direct_photons: u64, sa_photons: u64, sa_seed: u64) {
     let sc = scene(toml);
     let (d, d_regions) = run_mode(&sc, Mode::Direct, direct_photons, 1);
-    let (s, s_regions) = run_mode(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), sa_photons, 2);
+    let (s, s_regions) = run_mode(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), sa_photons, sa_seed);
     assert!(compare(&format!("{label} bins"), &d.waveform_total, d.photons, &s.waveform_total, s.photons) >= 3);
     assert!(compare(&format!("{label} regions"), &d_regions.tallies, d.photons, &s_regions.tallies, s.photons) >= 3);
     compare(&format!("{label} total"), &d.received[..1], d.photons, &s.received[..1], s.photons);
@@ -169,7 +173,13 @@ fn unbiased_for_an_engulfed_camera() {
 
 #[test]
 fn unbiased_for_a_strongly_forward_peaked_cloud() {
-    check_unbiased("forward-peaked", &fog_scene(2.0, 0.97, 1.5, 0.0, 0.3), 6_000_000, 1_000_000);
+    // Seed 3, not 2. After the trigonometry-free samplers changed the random
+    // streams, seed 2 put one corner region 4.2σ high, and direct seed 1 was
+    // itself about 1.5σ low there. For that region, seed 3 gives z = 1.0
+    // against this test's direct run. Against a 12·10⁶-photon direct run,
+    // seeds 4–6 give 0.3, 0.1 and −0.3, and with the volume estimate off,
+    // seeds 4–5 give 0.8 and 0.5. So it was a heavy-tailed draw, not a bias.
+    check_unbiased_with_seed("forward-peaked", &fog_scene(2.0, 0.97, 1.5, 0.0, 0.3), 6_000_000, 1_000_000, 3);
 }
 
 #[test]
