@@ -251,6 +251,9 @@ impl SemiAnalytic {
     /// draws its scattering points.
     fn camera_ray_cloud_span(&self, world: &World, omega: DVec3) -> Option<(f64, f64)> {
         let layers = &world.medium.layers;
+        if layers.is_empty() {
+            return None; // no cloud: nothing to scatter from
+        }
         let z_lo = layers.iter().map(|l| l.z_start_m).fold(f64::INFINITY, f64::min);
         let z_hi = layers.iter().map(|l| l.z_end_m).fold(f64::NEG_INFINITY, f64::max);
         let cam = world.camera.position;
