@@ -150,10 +150,33 @@ impl SemiAnalytic {
         let rel = s - cam.position;
         let r2 = rel.length_squared();
         let omega = rel / r2.sqrt();
-        let depth = omega.dot(cam.forward);
+        self.direction_density(world, omega) * (-n.dot(omega)).max(0.0) / r2
+    }
+
+    /// A ray from the lens centre through a uniform point of the detector's
+    /// tangent rectangle (side 2t): the camera-side samplers' direction.
+    fn camera_ray(&self, world: &World, rng: &mut dyn Uniform) -> DVec3 {
+        let cam = world.camera;
         let t = self.tangent_half_width;
-        let p_omega = 1.0 / (depth * depth * depth * 4.0 * t * t);
-        p_omega * (-n.dot(omega)).max(0.0) / r2
+        let (x, y) = (t * (2.0 * rng.uniform() - 1.0), t * (2.0 * rng.uniform() - 1.0));
+        (cam.forward + cam.right * x + cam.up * y).normalize()
+    }
+
+    /// Solid-angle density of `camera_ray` at unit `omega`:
+    /// p_ω = 1/(4t²·cos³ θ_off).
+    fn direction_density(&self, world: &World, omega: DVec3) -> f64 {
+        let depth = omega.dot(world.camera.forward);
+        let t = self.tangent_half_width;
+        1.0 / (depth * depth * depth * 4.0 * t * t)
+    }
+
+    /// Whether `rel` (from the lens centre) lies inside the cone of the
+    /// detector's tangent rectangle, where the camera-side samplers reach.
+    fn in_tangent_rectangle(&self, world: &World, rel: DVec3) -> bool {
+        let cam = world.camera;
+        let depth = rel.dot(cam.forward);
+        let t = self.tangent_half_width;
+        depth > 0.0 && rel.dot(cam.right).abs() <= t * depth && rel.dot(cam.up).abs() <= t * depth
     }
 
     /// Reflection estimate from a surface point `at.position` (normal `n`
@@ -192,9 +215,7 @@ impl SemiAnalytic {
         sink: &mut HistorySink,
     ) {
         let cam = world.camera;
-        let t = self.tangent_half_width;
-        let (x, y) = (t * (2.0 * rng.uniform() - 1.0), t * (2.0 * rng.uniform() - 1.0));
-        let omega = (cam.forward + cam.right * x + cam.up * y).normalize();
+        let omega = self.camera_ray(world, rng);
         let reach_m = (world.max_time_s - photon.time_s) * world.speed_m_per_s;
         let Some(hit) = world.geometry.intersect(cam.position, omega, reach_m) else { return };
         let surface = world.geometry.surface(hit.surface);
@@ -275,11 +296,8 @@ impl SemiAnalytic {
     /// p_ω(ω)/(t²·(t₁ − t₀)) for y at distance t on a camera-centre ray
     /// through the detector's tangent rectangle, 0 where it cannot draw y.
     fn camera_volume_density(&self, world: &World, y: DVec3) -> f64 {
-        let cam = world.camera;
-        let rel = y - cam.position;
-        let depth = rel.dot(cam.forward);
-        let tw = self.tangent_half_width;
-        if depth <= 0.0 || rel.dot(cam.right).abs() > tw * depth || rel.dot(cam.up).abs() > tw * depth {
+        let rel = y - world.camera.position;
+        if !self.in_tangent_rectangle(world, rel) {
             return 0.0;
         }
         let t = rel.length();
@@ -288,9 +306,7 @@ impl SemiAnalytic {
         if t < t0 || t > t1 {
             return 0.0;
         }
-        let cos_c = omega.dot(cam.forward);
-        let p_omega = 1.0 / (cos_c * cos_c * cos_c * 4.0 * tw * tw);
-        p_omega / (t * t * (t1 - t0))
+        self.direction_density(world, omega) / (t * t * (t1 - t0))
     }
 
     /// The volume estimate at a reflection at `photon.position` (normal `n`
@@ -307,52 +323,23 @@ impl SemiAnalytic {
         if surface.albedo <= 0.0 {
             return;
         }
-        let cam = world.camera;
-        let Some((point, t, p_cam)) = self.camera_volume_point(world, rng) else { return };
-        let Some(layer) = world.medium.layer_at(point.z) else { return };
-        let sigma = world.medium.sigma_at(point.z);
-        let a = photon.position;
-        let to_y = point - a;
-        let r = to_y.length();
-        let u = to_y / r;
-        let cos_x = n.dot(u);
-        let reach_m = (world.max_time_s - photon.time_s) * world.speed_m_per_s;
-        if cos_x <= 0.0 || sigma <= 0.0 || r + t - cam.aperture_radius_m > reach_m {
-            return;
-        }
-        if world.geometry.intersect(a + n * 1e-7, u, r).is_some() {
-            return; // something hides y from the surface point
-        }
-        let tau = world.medium.optical_depth(a, u, r);
-        let p_nat = cos_x / PI * sigma * (-tau).exp() / (r * r);
+        let Some(link) = self.link_to_camera_volume(world, photon, photon.position + n * 1e-7, |u| n.dot(u) > 0.0, rng) else { return };
+        let u = link.direction;
+        let p_nat = n.dot(u) / PI * link.attenuation;
         // ρ·(cos θ_x/π)·e^−τ/r²·σ(y) per unit volume over the density of y,
         // shared by the balance heuristic with the photon's own flight.
-        let weight_j = photon.weight_j * surface.albedo * p_nat / (p_nat + p_cam);
+        let weight_j = photon.weight_j * surface.albedo * p_nat / (p_nat + link.p_cam);
         let at_y = Photon {
-            position: point,
+            position: link.point,
             direction: u,
             reference: stokes::any_perpendicular(u),
             stokes: [1.0, 0.0, 0.0, 0.0],
             weight_j,
-            time_s: photon.time_s + r / world.speed_m_per_s,
-            path_m: photon.path_m + r,
+            time_s: photon.time_s + link.distance_m / world.speed_m_per_s,
+            path_m: photon.path_m + link.distance_m,
             ..*photon
         };
-        self.scatter_into_aperture(world, &at_y, layer, 1.0, rng, sink);
-    }
-
-    /// A scattering point y drawn on a camera ray, as in `volume_estimate`.
-    /// Returns y, its distance t from the lens centre and its density.
-    fn camera_volume_point(&self, world: &World, rng: &mut dyn Uniform) -> Option<(DVec3, f64, f64)> {
-        let cam = world.camera;
-        let tw = self.tangent_half_width;
-        let (x, y) = (tw * (2.0 * rng.uniform() - 1.0), tw * (2.0 * rng.uniform() - 1.0));
-        let omega = (cam.forward + cam.right * x + cam.up * y).normalize();
-        let (t0, t1) = self.camera_ray_cloud_span(world, omega)?;
-        let t = t0 + (t1 - t0) * rng.uniform();
-        let cos_c = omega.dot(cam.forward);
-        let p_omega = 1.0 / (cos_c * cos_c * cos_c * 4.0 * tw * tw);
-        Some((cam.position + omega * t, t, p_omega / (t * t * (t1 - t0))))
+        self.scatter_into_aperture(world, &at_y, link.layer, 1.0, rng, sink);
     }
 
     /// The volume estimate at a scattering: light scattered at
@@ -361,30 +348,51 @@ impl SemiAnalytic {
     /// scattering shares that path by the balance heuristic
     /// (`scattered_volume_density`).
     fn volume_estimate_from_scatter(&self, world: &World, photon: &Photon, layer: usize, rng: &mut dyn Uniform, sink: &mut HistorySink) {
-        let Some((point, t, p_cam)) = self.camera_volume_point(world, rng) else { return };
-        let Some(layer_y) = world.medium.layer_at(point.z) else { return };
+        let Some(link) = self.link_to_camera_volume(world, photon, photon.position, |_| true, rng) else { return };
+        let u = link.direction;
+        let l = &world.medium.layers[layer];
+        let p_nat = l.phase.matrix(photon.direction.dot(u).clamp(-1.0, 1.0)).f11 * link.attenuation;
+        let mut at_y = Photon { time_s: photon.time_s + link.distance_m / world.speed_m_per_s, path_m: photon.path_m + link.distance_m, ..*photon };
+        let intensity = super::transport::scatter_into(&mut at_y, l.phase.as_ref(), u);
+        at_y.position = link.point;
+        // I′·e^−τ·σ(y)/r² over p_cam, times the camera share p_cam/(p_cam + p_nat).
+        at_y.weight_j = photon.weight_j * l.single_scattering_albedo * intensity * link.attenuation / (link.p_cam + p_nat);
+        self.scatter_into_aperture(world, &at_y, link.layer, 1.0, rng, sink);
+    }
+
+    /// Draws a scattering point y on a camera ray (uniform tangent point,
+    /// then uniform in distance over the clouds on that ray) and links the
+    /// photon at `photon.position` to it: unoccluded from `occlusion_origin`,
+    /// `leaves(u)` true for the direction u toward y, and reachable within
+    /// the time window. None when the link carries nothing.
+    fn link_to_camera_volume(
+        &self,
+        world: &World,
+        photon: &Photon,
+        occlusion_origin: DVec3,
+        leaves: impl FnOnce(DVec3) -> bool,
+        rng: &mut dyn Uniform,
+    ) -> Option<VolumeLink> {
+        let omega = self.camera_ray(world, rng);
+        let (t0, t1) = self.camera_ray_cloud_span(world, omega)?;
+        let t = t0 + (t1 - t0) * rng.uniform();
+        let point = world.camera.position + omega * t;
+        let layer = world.medium.layer_at(point.z)?;
         let sigma = world.medium.sigma_at(point.z);
         let a = photon.position;
         let to_y = point - a;
         let r = to_y.length();
         let reach_m = (world.max_time_s - photon.time_s) * world.speed_m_per_s;
         if sigma <= 0.0 || r <= 0.0 || r + t - world.camera.aperture_radius_m > reach_m {
-            return;
+            return None;
         }
         let u = to_y / r;
-        if world.geometry.intersect(a, u, r).is_some() {
-            return;
+        if !leaves(u) || world.geometry.intersect(occlusion_origin, u, r).is_some() {
+            return None;
         }
-        let tau = world.medium.optical_depth(a, u, r);
-        let attenuation = sigma * (-tau).exp() / (r * r);
-        let l = &world.medium.layers[layer];
-        let p_nat = l.phase.matrix(photon.direction.dot(u).clamp(-1.0, 1.0)).f11 * attenuation;
-        let mut at_y = Photon { time_s: photon.time_s + r / world.speed_m_per_s, path_m: photon.path_m + r, ..*photon };
-        let intensity = super::transport::scatter_into(&mut at_y, l.phase.as_ref(), u);
-        at_y.position = point;
-        // I′·e^−τ·σ(y)/r² over p_cam, times the camera share p_cam/(p_cam + p_nat).
-        at_y.weight_j = photon.weight_j * l.single_scattering_albedo * intensity * attenuation / (p_cam + p_nat);
-        self.scatter_into_aperture(world, &at_y, layer_y, 1.0, rng, sink);
+        let (_, attenuation) = flight_attenuation(world, a, point);
+        let p_cam = self.direction_density(world, omega) / (t * t * (t1 - t0));
+        Some(VolumeLink { point, layer, direction: u, distance_m: r, attenuation, p_cam })
     }
 
     /// Whether `s` is a point the surface estimate can draw: inside the
@@ -393,12 +401,7 @@ impl SemiAnalytic {
     fn camera_sees_first(&self, world: &World, s: DVec3) -> bool {
         let cam = world.camera;
         let rel = s - cam.position;
-        let depth = rel.dot(cam.forward);
-        if depth <= 0.0 {
-            return false;
-        }
-        let t = self.tangent_half_width;
-        if rel.dot(cam.right).abs() > t * depth || rel.dot(cam.up).abs() > t * depth {
+        if !self.in_tangent_rectangle(world, rel) {
             return false;
         }
         let dist = rel.length();
@@ -501,6 +504,19 @@ impl Estimator for SemiAnalytic {
     }
 }
 
+/// A link from a photon to a scattering point drawn from the camera side.
+struct VolumeLink {
+    point: DVec3,
+    layer: usize,
+    /// Unit direction from the photon to `point`, and the distance.
+    direction: DVec3,
+    distance_m: f64,
+    /// σ(y)·e^−τ/r², m⁻³ per unit of angular density.
+    attenuation: f64,
+    /// Density of `point` under the camera-side sampler, m⁻³.
+    p_cam: f64,
+}
+
 /// How far the volume estimate looks along a camera ray for the first surface, m.
 const VOLUME_REACH_M: f64 = 1e7;
 
@@ -510,15 +526,8 @@ const VOLUME_REACH_M: f64 = 1e7;
 /// the weight together, so their product, which the balance heuristic
 /// needs, is the same.
 fn natural_volume_density(world: &World, x: DVec3, n: DVec3, y: DVec3) -> f64 {
-    let to_y = y - x;
-    let r = to_y.length();
-    let u = to_y / r;
-    let cos_x = n.dot(u);
-    if cos_x <= 0.0 {
-        return 0.0;
-    }
-    let tau = world.medium.optical_depth(x, u, r);
-    cos_x / PI * world.medium.sigma_at(y.z) * (-tau).exp() / (r * r)
+    let (u, attenuation) = flight_attenuation(world, x, y);
+    n.dot(u).max(0.0) / PI * attenuation
 }
 
 /// The balance-heuristic density of a photon scattered at `x` (arriving
@@ -526,11 +535,20 @@ fn natural_volume_density(world: &World, x: DVec3, n: DVec3, y: DVec3) -> f64 {
 /// F11·σ(y)·e^−τ/r². As for the surface estimate, F11 stands in for the
 /// polarized density; both sides of the heuristic use this same function.
 fn scattered_volume_density(world: &World, x: DVec3, d: DVec3, layer: usize, y: DVec3) -> f64 {
+    let (u, attenuation) = flight_attenuation(world, x, y);
+    world.medium.layers[layer].phase.matrix(d.dot(u).clamp(-1.0, 1.0)).f11 * attenuation
+}
+
+/// The unit direction from `x` to `y` and σ(y)·e^−τ/r², the density per
+/// unit volume and per unit angular density of a flight from `x` ending
+/// in an interaction at `y`. The camera-side link (`VolumeLink`) uses the
+/// same expression, as the balance heuristic needs.
+fn flight_attenuation(world: &World, x: DVec3, y: DVec3) -> (DVec3, f64) {
     let to_y = y - x;
     let r = to_y.length();
     let u = to_y / r;
     let tau = world.medium.optical_depth(x, u, r);
-    world.medium.layers[layer].phase.matrix(d.dot(u).clamp(-1.0, 1.0)).f11 * world.medium.sigma_at(y.z) * (-tau).exp() / (r * r)
+    (u, world.medium.sigma_at(y.z) * (-tau).exp() / (r * r))
 }
 
 /// Balance-heuristic share p_cam/(p_cam + p_nat) of the camera-side
