@@ -64,6 +64,8 @@ pub struct SemiAnalytic {
     pub sampling: ApertureSampling,
     /// Half-width of the detector as a tangent of the angle off axis.
     tangent_half_width: f64,
+    /// Lowest cloud base and highest cloud top, m (None without clouds).
+    cloud_z_span_m: Option<(f64, f64)>,
 }
 
 impl SemiAnalytic {
@@ -73,6 +75,11 @@ impl SemiAnalytic {
             rim: aperture::Rim::new(camera),
             sampling,
             tangent_half_width: 0.5 * camera.pixels as f64 * camera.pixel_pitch_m / camera.image_distance_m,
+            cloud_z_span_m: (!world_layers.is_empty()).then(|| {
+                let lo = world_layers.iter().map(|l| l.z_start_m).fold(f64::INFINITY, f64::min);
+                let hi = world_layers.iter().map(|l| l.z_end_m).fold(f64::NEG_INFINITY, f64::max);
+                (lo, hi)
+            }),
         }
     }
 
@@ -271,12 +278,7 @@ impl SemiAnalytic {
     /// clouds and before the first surface: where the volume estimate
     /// draws its scattering points.
     fn camera_ray_cloud_span(&self, world: &World, omega: DVec3) -> Option<(f64, f64)> {
-        let layers = &world.medium.layers;
-        if layers.is_empty() {
-            return None; // no cloud: nothing to scatter from
-        }
-        let z_lo = layers.iter().map(|l| l.z_start_m).fold(f64::INFINITY, f64::min);
-        let z_hi = layers.iter().map(|l| l.z_end_m).fold(f64::NEG_INFINITY, f64::max);
+        let (z_lo, z_hi) = self.cloud_z_span_m?;
         let cam = world.camera.position;
         let (t0, t1) = if omega.z.abs() < 1e-12 {
             if cam.z < z_lo || cam.z >= z_hi {
