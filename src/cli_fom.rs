@@ -49,12 +49,12 @@ pub fn run(photons: u64, optical_depths: &[f64], seed: u64, replicas: u32, json:
     let mut rows = Vec::new();
     for &tau in optical_depths {
         let sc = fog_scene(tau)?;
-        let (sa, sa_result) = fom::measure(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), photons, seed, 0.1)?;
+        let fom::Measurement { report: sa, result: sa_result, .. } = fom::measure(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), photons, seed, 0.1)?;
         // Direct mode almost never reaches a 0.1 m aperture at 100 m, so its
         // variance follows from the analog estimator's binomial statistics
         // with the pixel energies of the semi-analytic image, and its time
         // per photon is measured.
-        let (direct, _) = fom::measure(&sc, Mode::Direct, photons, seed, 0.1)?;
+        let direct = fom::measure(&sc, Mode::Direct, photons, seed, 0.1)?.report;
         let pixels = target_pixel_energies(&sc, &sa_result);
         let weight = sa_result.budget.launched_j / photons as f64;
         let direct_fom = fom::analog_fom(&pixels, weight, direct.cpu_s / photons as f64, photons);
@@ -68,6 +68,7 @@ pub fn run(photons: u64, optical_depths: &[f64], seed: u64, replicas: u32, json:
                     "OD {tau}: {} replicas of {photons} photons, {:.1} CPU s each: per-pixel error from their spread {:.4} (their own estimate {:.4}); a run's median pixel is {:.3} of the mean image; CPU s to 5 % from the spread {:.0}",
                     rep.replicas, rep.cpu_s_per_run, rep.median_spread_error, rep.median_reported_error, rep.typical_to_mean, rep.cpu_s_per_run * (rep.median_spread_error / 0.05).powi(2)
                 );
+                println!("      spread by order  0: {:.4}; 1: {:.4}; 2: {:.4}; 3+: {:.4}", rep.order_spread_error[0], rep.order_spread_error[1], rep.order_spread_error[2], rep.order_spread_error[3]);
             }
         }
     }
@@ -112,16 +113,20 @@ pub struct Replicas {
     /// Median over target pixels and runs of a run's pixel energy over the
     /// mean image: below 1 when part of the light comes in rare large scores.
     pub typical_to_mean: f64,
+    /// For order classes 0, 1, 2 and 3+: the median over target pixels of
+    /// the spread of that order's energy, relative to the pixel's mean.
+    pub order_spread_error: [f64; 4],
 }
 
 fn replicate(sc: &Scene, photons: u64, seed: u64, replicas: u32) -> Result<Replicas, FomError> {
     let mut images = Vec::new();
-    let (mut cpu_s, mut reported) = (0.0, Vec::new());
+    let (mut cpu_s, mut reported, mut order_images) = (0.0, Vec::new(), Vec::new());
     for k in 0..replicas as u64 {
-        let (rep, r) = fom::measure(sc, Mode::SemiAnalytic(ApertureSampling::Auto), photons, seed + 1000 + k, 0.1)?;
-        cpu_s += rep.cpu_s;
-        reported.push(rep.median_relative_error);
-        images.push(r.gated_image(sc.camera.gate, &Default::default()));
+        let m = fom::measure(sc, Mode::SemiAnalytic(ApertureSampling::Auto), photons, seed + 1000 + k, 0.1)?;
+        cpu_s += m.report.cpu_s;
+        reported.push(m.report.median_relative_error);
+        images.push(m.result.gated_image(sc.camera.gate, &Default::default()));
+        order_images.push(m.order_images);
     }
     let runs = images.len() as f64;
     let mean: Vec<f64> = (0..images[0].len()).map(|p| images.iter().map(|i| i[p]).sum::<f64>() / runs).collect();
@@ -129,11 +134,17 @@ fn replicate(sc: &Scene, photons: u64, seed: u64, replicas: u32) -> Result<Repli
     lit.sort_by(f64::total_cmp);
     let peak = lit.get(lit.len() * 9 / 10).copied().unwrap_or(0.0);
     let (mut spread, mut level) = (Vec::new(), Vec::new());
+    let mut order_spread: [Vec<f64>; 4] = Default::default();
     for (p, &m) in mean.iter().enumerate() {
         if peak > 0.0 && m >= 0.1 * peak {
             let var = images.iter().map(|i| (i[p] - m).powi(2)).sum::<f64>() / (runs - 1.0);
             spread.push(var.sqrt() / m);
             level.extend(images.iter().map(|i| i[p] / m));
+            for (k, s) in order_spread.iter_mut().enumerate() {
+                let om = order_images.iter().map(|o| o[k][p]).sum::<f64>() / runs;
+                let ov = order_images.iter().map(|o| (o[k][p] - om).powi(2)).sum::<f64>() / (runs - 1.0);
+                s.push(ov.sqrt() / m);
+            }
         }
     }
     let median = |v: &mut Vec<f64>| {
@@ -146,6 +157,7 @@ fn replicate(sc: &Scene, photons: u64, seed: u64, replicas: u32) -> Result<Repli
         median_spread_error: median(&mut spread),
         median_reported_error: median(&mut reported),
         typical_to_mean: median(&mut level),
+        order_spread_error: order_spread.map(|mut s| median(&mut s)),
     })
 }
 

@@ -86,9 +86,17 @@ pub struct FomReport {
     pub order_energy_share: [f64; 4],
 }
 
+/// A measured run: its report, the render, and the gated energy of every
+/// pixel in each order class 0, 1, 2, 3+ (J).
+pub struct Measurement {
+    pub report: FomReport,
+    pub result: RenderResult,
+    pub order_images: [Vec<f64>; 4],
+}
+
 /// Runs `scene` with `mode` on one thread and measures the FOM of its gated
 /// image over the pixels brighter than `signal_fraction` of the peak.
-pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fraction: f64) -> Result<(FomReport, RenderResult), EngineError> {
+pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fraction: f64) -> Result<Measurement, EngineError> {
     let tb = scene.time_bins;
     let gate = scene.camera.gate;
     let first = tb.bin_of(gate.delay_s.max(tb.start_s)).unwrap_or(0);
@@ -149,7 +157,8 @@ pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fracti
         order_median_relative_error,
         order_energy_share,
     };
-    Ok((report, r))
+    let [o0, o1, o2, o3]: [GatedPixels; 4] = by_order.try_into().unwrap_or_else(|_| unreachable!("four order classes"));
+    Ok(Measurement { report, result: r, order_images: [o0.sum, o1.sum, o2.sum, o3.sum] })
 }
 
 /// User + system CPU time of this process, s.
