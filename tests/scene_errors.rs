@@ -435,4 +435,8 @@ fn variance_reduction_settings_are_checked() {
     assert!(ok.variance_reduction.split_above.is_infinite());
     let all = parse_scene_str(&table("volume_estimate = \"all\""), FILE).expect("valid");
     assert_eq!(all.variance_reduction.volume_estimate, undique::scene::VolumeEstimate::All);
+    let e = parse_err(&table("stratified_emission = \"yes\""));
+    assert!(e.to_string().contains("stratified_emission") || e.to_string().contains("boolean"), "{e}");
+    let plain = parse_scene_str(&table("stratified_emission = false"), FILE).expect("valid");
+    assert!(!plain.variance_reduction.stratified_emission);
 }

@@ -45,7 +45,12 @@ pub struct ApertureSample {
 
 /// Uniform point on the aperture disk: exact, with p_Ω = d²/(πr² cos α).
 pub fn uniform_area(camera: &CameraModel, a: DVec3, rng: &mut impl Uniform) -> Option<ApertureSample> {
-    let (dx, dy) = crate::optics::sampling::unit_disk(|| rng.uniform());
+    area_point(camera, a, crate::optics::sampling::unit_disk(|| rng.uniform()))
+}
+
+/// The aperture point at `(dx, dy)` of the unit disk, with the density of
+/// `uniform_area` (the point must be uniform on the disk for that density).
+pub fn area_point(camera: &CameraModel, a: DVec3, (dx, dy): (f64, f64)) -> Option<ApertureSample> {
     let r = camera.aperture_radius_m;
     let x = camera.position + camera.right * (r * dx) + camera.up * (r * dy);
     let to = x - a;

@@ -36,6 +36,9 @@ pub struct Detection {
 #[derive(Debug, Default)]
 pub struct HistorySink {
     pub detections: Vec<Detection>,
+    /// The history's stratum (semi-analytic mode with stratified emission),
+    /// until its uncollided reflection estimate has used it.
+    pub stratum: Option<super::stratify::HistoryStratum>,
 }
 
 impl HistorySink {

@@ -188,11 +188,18 @@ impl SemiAnalytic {
 
     /// Reflection estimate from a surface point `at.position` (normal `n`
     /// toward the incoming light) that receives `energy_j`: a uniform
-    /// aperture point, the BRDF·cos toward it, and the score.
+    /// aperture point, the BRDF·cos toward it, and the score. The uncollided
+    /// light's estimate (order 0, first interaction) takes its aperture
+    /// point from the history's stratum.
     #[allow(clippy::too_many_arguments)]
     fn reflect_into_aperture(&self, world: &World, at: &Photon, surface: Surface, n: DVec3, energy_j: f64, order: u32, rng: &mut dyn Uniform, sink: &mut HistorySink) {
         let mut rng = DynUniform(rng);
-        let Some(sample) = aperture::uniform_area(world.camera, at.position, &mut rng) else { return };
+        let stratum = if order == 0 && at.interactions == 0 { sink.stratum.take() } else { None };
+        let sample = match stratum {
+            Some(st) => aperture::area_point(world.camera, at.position, st.aperture_point(&mut rng)),
+            None => aperture::uniform_area(world.camera, at.position, &mut rng),
+        };
+        let Some(sample) = sample else { return };
         let cos_out = n.dot(sample.direction);
         if cos_out <= 0.0 {
             return;
@@ -294,10 +301,11 @@ impl SemiAnalytic {
         (t1 > t0).then_some((t0, t1))
     }
 
-    /// Volume density (m⁻³) with which the volume estimate draws point `y`:
-    /// p_ω(ω)/(t²·(t₁ − t₀)) for y at distance t on a camera-centre ray
-    /// through the detector's tangent rectangle, 0 where it cannot draw y.
-    fn camera_volume_density(&self, world: &World, y: DVec3) -> f64 {
+    /// Volume density (m⁻³) with which the volume estimate of a photon at
+    /// `x` draws point `y`: p_ω(ω)·p_t(t)/t² for y at distance t on a
+    /// camera-centre ray through the detector's tangent rectangle, p_t the
+    /// distance density about x (`RayDistance`); 0 where it cannot draw y.
+    fn camera_volume_density(&self, world: &World, x: DVec3, y: DVec3) -> f64 {
         let rel = y - world.camera.position;
         if !self.in_tangent_rectangle(world, rel) {
             return 0.0;
@@ -308,6 +316,7 @@ impl SemiAnalytic {
         if t < t0 || t > t1 {
             return 0.0;
         }
+        let _ = x;
         self.direction_density(world, omega) / (t * t * (t1 - t0))
     }
 
@@ -363,7 +372,7 @@ impl SemiAnalytic {
     }
 
     /// Draws a scattering point y on a camera ray (uniform tangent point,
-    /// then uniform in distance over the clouds on that ray) and links the
+    /// then about the photon in distance over the clouds on that ray) and links the
     /// photon at `photon.position` to it: unoccluded from `occlusion_origin`,
     /// `leaves(u)` true for the direction u toward y, and reachable within
     /// the time window. None when the link carries nothing.
@@ -477,13 +486,15 @@ impl Estimator for SemiAnalytic {
             }
         }
         if let (VolumeEstimate::Reflections | VolumeEstimate::All, Interaction::Scatter { .. }) = (volume, event) {
-            let p_nat = match (photon.last_reflection, photon.last_scatter, volume) {
-                (Some(origin), _, _) => Some(natural_volume_density(world, origin.position, origin.normal, a)),
-                (None, Some(origin), VolumeEstimate::All) => Some(scattered_volume_density(world, origin.position, origin.arrival_direction, origin.layer, a)),
+            let natural = match (photon.last_reflection, photon.last_scatter, volume) {
+                (Some(origin), _, _) => Some((origin.position, natural_volume_density(world, origin.position, origin.normal, a))),
+                (None, Some(origin), VolumeEstimate::All) => {
+                    Some((origin.position, scattered_volume_density(world, origin.position, origin.arrival_direction, origin.layer, a)))
+                }
                 _ => None,
             };
-            if let Some(p_nat) = p_nat {
-                let p_cam = self.camera_volume_density(world, a);
+            if let Some((x, p_nat)) = natural {
+                let p_cam = self.camera_volume_density(world, x, a);
                 if p_cam > 0.0 {
                     natural_share = 1.0 - camera_share(p_cam, p_nat);
                 }

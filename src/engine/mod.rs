@@ -14,6 +14,7 @@ pub mod phase_lut;
 pub mod result;
 pub mod runner;
 pub mod source;
+pub mod stratify;
 pub mod transport;
 pub mod variance_reduction;
 

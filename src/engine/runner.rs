@@ -10,6 +10,7 @@ use super::local_estimate::{ApertureSampling, SemiAnalytic};
 use super::medium::StratifiedMedium;
 use super::result::{EnergyBudget, RenderResult, Tally, ORDER_CLASSES};
 use super::source::{SourceSet, Uniform};
+use super::stratify::{HistoryStratum, Stratum};
 use super::transport::{run_history, HistoryCounts, World};
 use super::variance_reduction::WeightWindow;
 use super::{EngineError, Progress, RenderOptions};
@@ -267,7 +268,7 @@ pub fn render_with(
                 .into_par_iter()
                 .map(|c| {
                     let n = CHUNK_PHOTONS.min(opts.photons - c * CHUNK_PHOTONS);
-                    run_chunk(&world, estimator, opts.seed, c, n, bins)
+                    run_chunk(&world, estimator, opts.seed, c, n, opts.photons, bins)
                 })
                 .collect()
         });
@@ -330,7 +331,9 @@ pub fn render_with(
     })
 }
 
-fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, photons: u64, bins: usize) -> ChunkOutput {
+/// Runs the `photons` histories of chunk `chunk` of a render of `total` photons.
+fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, photons: u64, total: u64, bins: usize) -> ChunkOutput {
+    let stratified = world.window.is_some_and(|w| w.stratified_emission);
     let mut rng = ChunkRng::new(seed, chunk);
     let mut sink = HistorySink::default();
     let mut stack = Vec::new();
@@ -341,9 +344,11 @@ fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, ph
         budget: EnergyBudget::default(),
         counts: HistoryCounts::default(),
     };
-    for _ in 0..photons {
+    for j in 0..photons {
         sink.detections.clear();
-        run_history(world, estimator, &mut rng, &mut sink, &mut out.budget, &mut out.counts, &mut stack);
+        let stratum = stratified.then_some(Stratum { index: chunk * CHUNK_PHOTONS + j, count: total });
+        sink.stratum = stratum.map(|stratum| HistoryStratum { stratum, key: seed });
+        run_history(world, estimator, stratum, &mut rng, &mut sink, &mut out.budget, &mut out.counts, &mut stack);
         if !sink.detections.is_empty() {
             out.detections.extend_from_slice(&sink.detections);
             out.history_ends.push(out.detections.len() as u32);

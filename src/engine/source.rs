@@ -3,6 +3,7 @@
 //! Siemens star), with the pulse's time profile and its polarization.
 
 use super::geometry::orthonormal_basis;
+use super::stratify::{concentric_disk, Stratum};
 use crate::optics::stokes::{self, Stokes};
 use crate::scene::{BeamProfile, Emitter, PatternKind, PulseShape, Source};
 use glam::DVec3;
@@ -55,14 +56,17 @@ impl SourceSet {
         Self { sources: sources.to_vec(), cumulative, total_energy_j }
     }
 
-    pub fn emit(&self, rng: &mut impl Uniform) -> Emission {
+    /// A photon from a source picked in proportion to its energy. With a
+    /// `stratum`, a beam's direction is drawn within that stratum of the
+    /// direction space (see `stratify`); pattern sources ignore it.
+    pub fn emit(&self, rng: &mut impl Uniform, stratum: Option<Stratum>) -> Emission {
         let pick = rng.uniform();
         let index = self.cumulative.iter().position(|&c| pick < c).unwrap_or(self.sources.len() - 1);
-        emit_from(&self.sources[index], rng)
+        emit_from(&self.sources[index], rng, stratum)
     }
 }
 
-fn emit_from(source: &Source, rng: &mut impl Uniform) -> Emission {
+fn emit_from(source: &Source, rng: &mut impl Uniform, stratum: Option<Stratum>) -> Emission {
     let (position, direction) = match &source.emitter {
         Emitter::Beam { position, direction, diameter_m, divergence_rad, profile } => {
             let (e1, e2) = orthonormal_basis(*direction);
@@ -72,7 +76,14 @@ fn emit_from(source: &Source, rng: &mut impl Uniform) -> Emission {
             } else {
                 *position
             };
-            (origin, beam_direction(*direction, e1, e2, *divergence_rad, *profile, rng))
+            let dir = match stratum {
+                Some(st) => {
+                    let (u, v) = st.point(rng);
+                    beam_direction_at(*direction, e1, e2, *divergence_rad, *profile, concentric_disk(u, v))
+                }
+                None => beam_direction(*direction, e1, e2, *divergence_rad, *profile, rng),
+            };
+            (origin, dir)
         }
         Emitter::Pattern { center, normal, axis_u, size_m, pattern, emission_half_angle_rad } => {
             let axis_v = normal.cross(*axis_u);
@@ -136,6 +147,34 @@ fn beam_direction(axis: DVec3, e1: DVec3, e2: DVec3, divergence_rad: f64, profil
             (axis * ct + (e1 * tx + e2 * ty) * (st / theta)).normalize()
         }
     }
+}
+
+/// The beam direction that the unit-disk point `(x, y)` stands for: the
+/// same distributions as `beam_direction` when the point is uniform on the
+/// disk. Top hat: 1 − cos θ = ρ²·(1 − cos θ_half), uniform in solid angle.
+/// Gaussian: the angle radius sqrt(−2 ln(1 − ρ²))·σ is Rayleigh-distributed,
+/// as the length of the two per-axis normals is. The azimuth is the point's.
+fn beam_direction_at(axis: DVec3, e1: DVec3, e2: DVec3, divergence_rad: f64, profile: BeamProfile, (x, y): (f64, f64)) -> DVec3 {
+    let rho2 = x * x + y * y;
+    if divergence_rad == 0.0 || rho2 == 0.0 {
+        return axis;
+    }
+    let rho = rho2.sqrt();
+    let (c, s) = (x / rho, y / rho);
+    let half = 0.5 * divergence_rad;
+    let (cos_t, sin_t) = match profile {
+        BeamProfile::TopHat => {
+            let cos_t = 1.0 - rho2 * 2.0 * (0.5 * half).sin().powi(2);
+            (cos_t, (1.0 - cos_t * cos_t).max(0.0).sqrt())
+        }
+        BeamProfile::Gaussian => {
+            // ρ² → 1 is the far tail; keep it finite.
+            let theta = (-2.0 * (-rho2.min(1.0 - f64::EPSILON)).ln_1p()).sqrt() * 0.5 * half;
+            let (st, ct) = theta.sin_cos();
+            (ct, st)
+        }
+    };
+    (axis * cos_t + (e1 * c + e2 * s) * sin_t).normalize()
 }
 
 /// Whether point (x, y) of a pattern of side `size` is bright.

@@ -64,6 +64,7 @@ pub struct WeightWindow {
     pub cone_cos: f64,
     pub surface_estimate: bool,
     pub volume_estimate: VolumeEstimate,
+    pub stratified_emission: bool,
 }
 
 impl WeightWindow {
@@ -79,6 +80,7 @@ impl WeightWindow {
             // The natural density the estimate is balanced against assumes
             // unbiased directions.
             volume_estimate: if vr.receiver_bias > 0.0 { VolumeEstimate::Off } else { vr.volume_estimate },
+            stratified_emission: vr.stratified_emission,
         }
     }
 

@@ -58,6 +58,9 @@ pub struct VarianceReduction {
     /// seen by the camera and is scattered into the aperture (the volume
     /// estimate, drawn from the camera side).
     pub volume_estimate: VolumeEstimate,
+    /// Draw the N photons' beam directions one per stratum of N equal
+    /// strata of the direction space, instead of independently.
+    pub stratified_emission: bool,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
@@ -93,6 +96,7 @@ impl Default for VarianceReduction {
             receiver_cone_half_angle_rad: 5f64.to_radians(),
             surface_estimate: true,
             volume_estimate: VolumeEstimate::Reflections,
+            stratified_emission: true,
         }
     }
 }
@@ -100,7 +104,7 @@ impl Default for VarianceReduction {
 impl VarianceReduction {
     /// Plain local estimate: no forced collisions, no biasing, no window.
     pub fn off() -> Self {
-        Self { forced_collision: ForcedCollision::Off, roulette_below: 0.0, survival_weight: 0.0, split_above: f64::INFINITY, receiver_bias: 0.0, surface_estimate: false, volume_estimate: VolumeEstimate::Off, ..Self::default() }
+        Self { forced_collision: ForcedCollision::Off, roulette_below: 0.0, survival_weight: 0.0, split_above: f64::INFINITY, receiver_bias: 0.0, surface_estimate: false, volume_estimate: VolumeEstimate::Off, stratified_emission: false, ..Self::default() }
     }
 }
 

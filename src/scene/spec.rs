@@ -314,4 +314,5 @@ pub struct VarianceReductionSpec {
     pub receiver_cone_deg: Opt<f64>,
     pub surface_estimate: Opt<bool>,
     pub volume_estimate: Opt<crate::scene::VolumeEstimate>,
+    pub stratified_emission: Opt<bool>,
 }

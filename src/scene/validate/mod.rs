@@ -231,6 +231,7 @@ fn variance_reduction(ctx: &Ctx, spec: Option<&S<VarianceReductionSpec>>) -> Res
         receiver_cone_half_angle_rad: cone_deg.to_radians(),
         surface_estimate: v.surface_estimate.as_ref().map_or(d.surface_estimate, |x| *x.get_ref()),
         volume_estimate: v.volume_estimate.as_ref().map_or(d.volume_estimate, |x| *x.get_ref()),
+        stratified_emission: v.stratified_emission.as_ref().map_or(d.stratified_emission, |x| *x.get_ref()),
     })
 }
 
