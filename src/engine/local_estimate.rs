@@ -33,6 +33,7 @@
 use super::aperture::{self, ApertureSample};
 use super::estimator::{Estimator, HistorySink, Interaction};
 use super::phase_lut::PhaseLut;
+use super::ray_distance::RayDistance;
 use super::source::Uniform;
 use super::transport::{Photon, World};
 use crate::optics::stokes;
@@ -313,11 +314,8 @@ impl SemiAnalytic {
         let t = rel.length();
         let omega = rel / t;
         let Some((t0, t1)) = self.camera_ray_cloud_span(world, omega) else { return 0.0 };
-        if t < t0 || t > t1 {
-            return 0.0;
-        }
-        let _ = x;
-        self.direction_density(world, omega) / (t * t * (t1 - t0))
+        let p_t = RayDistance::new(world.camera.position, omega, x, t0, t1).density(t);
+        self.direction_density(world, omega) * p_t / (t * t)
     }
 
     /// The volume estimate at a reflection at `photon.position` (normal `n`
@@ -386,7 +384,8 @@ impl SemiAnalytic {
     ) -> Option<VolumeLink> {
         let omega = self.camera_ray(world, rng);
         let (t0, t1) = self.camera_ray_cloud_span(world, omega)?;
-        let t = t0 + (t1 - t0) * rng.uniform();
+        let distances = RayDistance::new(world.camera.position, omega, photon.position, t0, t1);
+        let t = distances.sample(rng.uniform(), rng.uniform());
         let point = world.camera.position + omega * t;
         let layer = world.medium.layer_at(point.z)?;
         let sigma = world.medium.sigma_at(point.z);
@@ -402,7 +401,7 @@ impl SemiAnalytic {
             return None;
         }
         let (_, attenuation) = flight_attenuation(world, a, point);
-        let p_cam = self.direction_density(world, omega) / (t * t * (t1 - t0));
+        let p_cam = self.direction_density(world, omega) * distances.density(t) / (t * t);
         Some(VolumeLink { point, layer, direction: u, distance_m: r, attenuation, p_cam })
     }
 

@@ -11,6 +11,7 @@ pub mod geometry;
 pub mod local_estimate;
 pub mod medium;
 pub mod phase_lut;
+pub mod ray_distance;
 pub mod result;
 pub mod runner;
 pub mod source;
