@@ -439,4 +439,6 @@ fn variance_reduction_settings_are_checked() {
     assert!(e.to_string().contains("stratified_emission") || e.to_string().contains("boolean"), "{e}");
     let plain = parse_scene_str(&table("stratified_emission = false"), FILE).expect("valid");
     assert!(!plain.variance_reduction.stratified_emission);
+    assert_invalid(&table("volume_aperture_samples = 65"), "variance_reduction.volume_aperture_samples", "65", 0);
+    assert_invalid(&table("volume_aperture_samples = -99"), "variance_reduction.volume_aperture_samples", "-99", 0);
 }

@@ -21,6 +21,7 @@ use super::camera::CameraModel;
 use super::geometry::orthonormal_basis;
 use super::phase_lut::PhaseLut;
 use super::source::Uniform;
+use super::stratify::{concentric_disk, Stratum};
 use glam::DVec3;
 use std::f64::consts::{PI, TAU};
 
@@ -46,6 +47,15 @@ pub struct ApertureSample {
 /// Uniform point on the aperture disk: exact, with p_Ω = d²/(πr² cos α).
 pub fn uniform_area(camera: &CameraModel, a: DVec3, rng: &mut impl Uniform) -> Option<ApertureSample> {
     area_point(camera, a, crate::optics::sampling::unit_disk(|| rng.uniform()))
+}
+
+/// Point `k` of `count` aperture points stratified over the disk (strata of
+/// equal area, see `stratify`), with the density of `uniform_area`: the
+/// mean of the `count` estimates is unbiased, and less noisy than as many
+/// independent points.
+pub fn stratified_area(camera: &CameraModel, a: DVec3, k: u32, count: u32, rng: &mut impl Uniform) -> Option<ApertureSample> {
+    let (u, v) = Stratum { index: k as u64, count: count as u64 }.point(rng);
+    area_point(camera, a, concentric_disk(u, v))
 }
 
 /// The aperture point at `(dx, dy)` of the unit disk, with the density of
@@ -351,6 +361,30 @@ mod tests {
             eprintln!("A={a:?} inside={}: slices {m_slice:.6e}±{e_slice:.1e}, exact {m_exact:.6e}±{e_exact:.1e}, {dev:.2}σ", slices.pointing_inside);
             assert!(dev < 4.0, "slices {m_slice} vs exact {m_exact} ({dev} sigma)");
         }
+    }
+
+    /// Four stratified aperture points estimate the same ∫ F dΩ as
+    /// independent ones, with less spread (means of groups of four).
+    #[test]
+    fn stratified_points_agree_with_independent_ones() {
+        let cam = camera(0.05);
+        let phase = build(&PhaseSpec::HenyeyGreenstein { g: 0.9 });
+        let (a, d) = (DVec3::new(0.03, -0.02, 0.3), DVec3::new(-0.05, 0.08, -1.0).normalize());
+        let value = |x: ApertureSample| phase.matrix(d.dot(x.direction)).f11 * x.inv_pdf_sr;
+        let groups = 50_000;
+        let mut rng = Lcg(8);
+        let (mut st, mut st2, mut ind, mut ind2) = (0.0, 0.0, 0.0, 0.0);
+        for _ in 0..groups {
+            let g: f64 = (0..4).filter_map(|k| stratified_area(&cam, a, k, 4, &mut rng)).map(value).sum::<f64>() / 4.0;
+            let h: f64 = (0..4).filter_map(|_| uniform_area(&cam, a, &mut rng)).map(value).sum::<f64>() / 4.0;
+            (st, st2, ind, ind2) = (st + g, st2 + g * g, ind + h, ind2 + h * h);
+        }
+        let n = groups as f64;
+        let (m_st, m_ind) = (st / n, ind / n);
+        let (v_st, v_ind) = (st2 / n - m_st * m_st, ind2 / n - m_ind * m_ind);
+        let sigma = ((v_st + v_ind) / n).sqrt();
+        assert!((m_st - m_ind).abs() < 4.0 * sigma, "stratified {m_st} vs independent {m_ind} ± {sigma}");
+        assert!(v_st < 0.8 * v_ind, "stratified variance {v_st} vs independent {v_ind}");
     }
 
     /// Random configurations around the receiver: the slices stay unbiased.

@@ -101,19 +101,28 @@ impl SemiAnalytic {
         f0 > 0.0 && (lo - f0).abs() <= FLAT_PHASE_TOLERANCE * f0 && (hi - f0).abs() <= FLAT_PHASE_TOLERANCE * f0
     }
 
-    fn sample_for_scatter(&self, world: &World, layer: usize, a: DVec3, d: DVec3, rng: &mut dyn Uniform) -> Option<ApertureSample> {
+    /// Aperture points for the local estimate of a scattering at `a` of a
+    /// photon moving along `d`: `samples` of them, each with its density
+    /// (eq. 1 or the 24 slices, see `ApertureSampling`). Several uniform
+    /// points are stratified over the disk; the slices are built once.
+    fn sample_for_scatter(&self, world: &World, layer: usize, a: DVec3, d: DVec3, samples: u32, rng: &mut dyn Uniform, mut each: impl FnMut(&ApertureSample)) {
         let mut rng = DynUniform(rng);
         let use_slices = match self.sampling {
             ApertureSampling::UniformArea => false,
             ApertureSampling::Slices => true,
             ApertureSampling::Auto => !self.small_aperture(world, layer, a, d),
         };
-        if use_slices {
-            if let Some(slices) = aperture::build_slices(world.camera, &self.rim, &self.luts[layer], a, d) {
-                return aperture::sample_slices(world.camera, &self.luts[layer], &slices, a, &mut rng);
+        let slices = if use_slices { aperture::build_slices(world.camera, &self.rim, &self.luts[layer], a, d) } else { None };
+        for k in 0..samples {
+            let sample = match &slices {
+                Some(slices) => aperture::sample_slices(world.camera, &self.luts[layer], slices, a, &mut rng),
+                None if samples > 1 => aperture::stratified_area(world.camera, a, k, samples, &mut rng),
+                None => aperture::uniform_area(world.camera, a, &mut rng),
+            };
+            if let Some(sample) = sample {
+                each(&sample);
             }
         }
-        aperture::uniform_area(world.camera, a, &mut rng)
     }
 
     /// The double local estimate at a scattering at `photon.position`: a
@@ -263,23 +272,25 @@ impl SemiAnalytic {
     }
 
     /// The local estimate of a scattering at `photon.position` in `layer`,
-    /// its energy scaled by `share`.
-    fn scatter_into_aperture(&self, world: &World, photon: &Photon, layer: usize, share: f64, rng: &mut dyn Uniform, sink: &mut HistorySink) {
+    /// its energy scaled by `share` and split over `samples` aperture points.
+    #[allow(clippy::too_many_arguments)]
+    fn scatter_into_aperture(&self, world: &World, photon: &Photon, layer: usize, share: f64, samples: u32, rng: &mut dyn Uniform, sink: &mut HistorySink) {
         let (a, d) = (photon.position, photon.direction);
-        let Some(sample) = self.sample_for_scatter(world, layer, a, d, rng) else { return };
         let l = &world.medium.layers[layer];
-        // Scattering plane rotation, then the phase matrix (in sr⁻¹).
-        let w = sample.direction;
         let n = d.cross(photon.reference);
-        let (cp, sp) = stokes::azimuth_cs(w, photon.reference, n);
-        let mu = d.dot(w).clamp(-1.0, 1.0);
-        let f = l.phase.matrix(mu);
-        let s = f.apply(stokes::rotate_reference_cs(photon.stokes, cp, sp));
-        let m_plane = photon.reference * cp + n * sp;
-        let sin_t = (1.0 - mu * mu).max(0.0).sqrt();
-        let m_new = stokes::perpendicular_part(m_plane * mu - d * sin_t, w);
-        let energy = share * photon.weight_j * l.single_scattering_albedo * sample.inv_pdf_sr;
-        self.score(world, photon, &sample, s, m_new, energy, photon.scatterings + 1, sink);
+        let energy_j = share * photon.weight_j * l.single_scattering_albedo / samples as f64;
+        self.sample_for_scatter(world, layer, a, d, samples, rng, |sample| {
+            // Scattering plane rotation, then the phase matrix (in sr⁻¹).
+            let w = sample.direction;
+            let (cp, sp) = stokes::azimuth_cs(w, photon.reference, n);
+            let mu = d.dot(w).clamp(-1.0, 1.0);
+            let f = l.phase.matrix(mu);
+            let s = f.apply(stokes::rotate_reference_cs(photon.stokes, cp, sp));
+            let m_plane = photon.reference * cp + n * sp;
+            let sin_t = (1.0 - mu * mu).max(0.0).sqrt();
+            let m_new = stokes::perpendicular_part(m_plane * mu - d * sin_t, w);
+            self.score(world, photon, sample, s, m_new, energy_j * sample.inv_pdf_sr, photon.scatterings + 1, sink);
+        });
     }
 
     /// Distances [t₀, t₁] along the camera-centre ray `omega` inside the
@@ -348,7 +359,7 @@ impl SemiAnalytic {
             path_m: photon.path_m + link.distance_m,
             ..*photon
         };
-        self.scatter_into_aperture(world, &at_y, link.layer, 1.0, rng, sink);
+        self.scatter_into_aperture(world, &at_y, link.layer, 1.0, world.window.map_or(1, |w| w.volume_aperture_samples), rng, sink);
     }
 
     /// The volume estimate at a scattering: light scattered at
@@ -366,7 +377,7 @@ impl SemiAnalytic {
         at_y.position = link.point;
         // I′·e^−τ·σ(y)/r² over p_cam, times the camera share p_cam/(p_cam + p_nat).
         at_y.weight_j = photon.weight_j * l.single_scattering_albedo * intensity * link.attenuation / (link.p_cam + p_nat);
-        self.scatter_into_aperture(world, &at_y, link.layer, 1.0, rng, sink);
+        self.scatter_into_aperture(world, &at_y, link.layer, 1.0, world.window.map_or(1, |w| w.volume_aperture_samples), rng, sink);
     }
 
     /// Draws a scattering point y on a camera ray (uniform tangent point,
@@ -500,7 +511,7 @@ impl Estimator for SemiAnalytic {
             }
         }
         match event {
-            Interaction::Scatter { layer } => self.scatter_into_aperture(world, photon, layer, natural_share, rng, sink),
+            Interaction::Scatter { layer } => self.scatter_into_aperture(world, photon, layer, natural_share, 1, rng, sink),
             Interaction::Reflect { surface, normal } => {
                 self.reflect_into_aperture(world, photon, surface, normal, natural_share * photon.weight_j, photon.scatterings, rng, sink);
             }

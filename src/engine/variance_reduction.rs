@@ -18,9 +18,11 @@
 //! * **Weight window**: Russian roulette below `roulette_below` (survivors
 //!   get `survival_weight`), splitting into equal copies above `split_above`.
 //!
-//! The double local estimate through camera-visible surface points, the
-//! other technique of this mode, belongs to the estimator
-//! (`local_estimate::SemiAnalytic::via_surface`).
+//! The double local estimate through camera-visible surface points and the
+//! volume estimate through camera-visible scattering points (with its
+//! equiangular distances, `ray_distance`, and several stratified aperture
+//! points) belong to the estimator (`local_estimate`). Stratified emission
+//! belongs to the sources (`stratify`).
 
 use super::source::Uniform;
 use crate::scene::{ForcedCollision, VarianceReduction, VolumeEstimate};
@@ -65,6 +67,7 @@ pub struct WeightWindow {
     pub surface_estimate: bool,
     pub volume_estimate: VolumeEstimate,
     pub stratified_emission: bool,
+    pub volume_aperture_samples: u32,
 }
 
 impl WeightWindow {
@@ -81,6 +84,7 @@ impl WeightWindow {
             // unbiased directions.
             volume_estimate: if vr.receiver_bias > 0.0 { VolumeEstimate::Off } else { vr.volume_estimate },
             stratified_emission: vr.stratified_emission,
+            volume_aperture_samples: vr.volume_aperture_samples,
         }
     }
 

@@ -61,6 +61,9 @@ pub struct VarianceReduction {
     /// Draw the N photons' beam directions one per stratum of N equal
     /// strata of the direction space, instead of independently.
     pub stratified_emission: bool,
+    /// Aperture points (stratified over the disk) for the local estimate
+    /// at each volume-estimate point.
+    pub volume_aperture_samples: u32,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
@@ -97,6 +100,7 @@ impl Default for VarianceReduction {
             surface_estimate: true,
             volume_estimate: VolumeEstimate::Reflections,
             stratified_emission: true,
+            volume_aperture_samples: 4,
         }
     }
 }
@@ -104,7 +108,7 @@ impl Default for VarianceReduction {
 impl VarianceReduction {
     /// Plain local estimate: no forced collisions, no biasing, no window.
     pub fn off() -> Self {
-        Self { forced_collision: ForcedCollision::Off, roulette_below: 0.0, survival_weight: 0.0, split_above: f64::INFINITY, receiver_bias: 0.0, surface_estimate: false, volume_estimate: VolumeEstimate::Off, stratified_emission: false, ..Self::default() }
+        Self { forced_collision: ForcedCollision::Off, roulette_below: 0.0, survival_weight: 0.0, split_above: f64::INFINITY, receiver_bias: 0.0, surface_estimate: false, volume_estimate: VolumeEstimate::Off, stratified_emission: false, volume_aperture_samples: 1, ..Self::default() }
     }
 }
 

@@ -315,4 +315,5 @@ pub struct VarianceReductionSpec {
     pub surface_estimate: Opt<bool>,
     pub volume_estimate: Opt<crate::scene::VolumeEstimate>,
     pub stratified_emission: Opt<bool>,
+    pub volume_aperture_samples: Opt<i64>,
 }

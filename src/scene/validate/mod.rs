@@ -222,6 +222,10 @@ fn variance_reduction(ctx: &Ctx, spec: Option<&S<VarianceReductionSpec>>) -> Res
         let span = v.split_above.as_ref().map_or(spec.span(), |s| s.span());
         return Err(ctx.err(span, &format!("{f}.split_above"), format!("must be >= 2 x survival_weight ({})", 2.0 * survival_weight)));
     }
+    let volume_aperture_samples = match &v.volume_aperture_samples {
+        Some(k) => ctx.int(k, &format!("{f}.volume_aperture_samples"), 1, 64)? as u32,
+        None => d.volume_aperture_samples,
+    };
     Ok(VarianceReduction {
         forced_collision: v.forced_collision.as_ref().map_or(d.forced_collision, |x| *x.get_ref()),
         roulette_below,
@@ -232,6 +236,7 @@ fn variance_reduction(ctx: &Ctx, spec: Option<&S<VarianceReductionSpec>>) -> Res
         surface_estimate: v.surface_estimate.as_ref().map_or(d.surface_estimate, |x| *x.get_ref()),
         volume_estimate: v.volume_estimate.as_ref().map_or(d.volume_estimate, |x| *x.get_ref()),
         stratified_emission: v.stratified_emission.as_ref().map_or(d.stratified_emission, |x| *x.get_ref()),
+        volume_aperture_samples,
     })
 }
 
