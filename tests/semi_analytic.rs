@@ -317,3 +317,56 @@ time_span_ns = 30.0
         compare(&format!("{label} orders"), &per_order(&a), a.photons, &per_order(&b), b.photons);
     }
 }
+
+/// Several stratified aperture points per volume-estimate point (the
+/// default 4) against one, where those points use eq. 1 and the camera is
+/// far out of focus (blur circles of about 4 pixels), so that where on the
+/// aperture a sub-photon lands moves its pixel.
+#[test]
+fn volume_estimate_aperture_points_agree_with_one_point() {
+    let base = r#"
+[range]
+start_m = 0.0
+background_m = 40.0
+[background]
+albedo = 0.05
+[[source]]
+kind = "beam"
+wavelength_nm = 532.0
+pulse_energy_j = 1e-3
+pulse = { shape = "gaussian", fwhm_ns = 1.0 }
+divergence_mrad = 200.0
+[camera]
+aperture_diameter_m = 0.1
+focal_length_mm = 50.0
+focus_distance_m = 2.0
+pixels = 16
+fov_mrad = 200.0
+[[cloud]]
+start_m = 5.0
+end_m = 35.0
+profile = "uniform"
+optical_depth = 1.0
+phase = { kind = "henyey_greenstein", g = 0.85 }
+[[target]]
+kind = "box"
+center_m = [0.5, 0.0]
+size_m = [2.0, 2.0]
+height_m = 0.5
+albedo = 0.9
+[output]
+time_start_ns = 0.0
+time_bin_ns = 5.0
+time_span_ns = 400.0
+"#;
+    let four = scene(base);
+    assert_eq!(four.variance_reduction.volume_aperture_samples, 4);
+    let one = scene(&format!("{base}[variance_reduction]\nvolume_aperture_samples = 1\n"));
+    let mode = Mode::SemiAnalytic(ApertureSampling::Auto);
+    let (a, a_regions) = run_mode(&one, mode, 1_000_000, 31);
+    let (b, b_regions) = run_mode(&four, mode, 600_000, 32);
+    assert!(compare("aperture points bins", &a.waveform_total, a.photons, &b.waveform_total, b.photons) >= 10);
+    assert!(compare("aperture points regions", &a_regions.tallies, a.photons, &b_regions.tallies, b.photons) >= 10);
+    let per_order = |r: &RenderResult| r.received_by_order.iter().map(|o| o[0]).collect::<Vec<_>>();
+    compare("aperture points orders", &per_order(&a), a.photons, &per_order(&b), b.photons);
+}
