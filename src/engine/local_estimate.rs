@@ -101,11 +101,12 @@ impl SemiAnalytic {
         f0 > 0.0 && (lo - f0).abs() <= FLAT_PHASE_TOLERANCE * f0 && (hi - f0).abs() <= FLAT_PHASE_TOLERANCE * f0
     }
 
-    /// Aperture points for the local estimate of a scattering at `a` of a
-    /// photon moving along `d`: `samples` of them, each with its density
-    /// (eq. 1 or the 24 slices, see `ApertureSampling`). Several uniform
-    /// points are stratified over the disk; the slices are built once.
-    fn sample_for_scatter(&self, world: &World, layer: usize, a: DVec3, d: DVec3, samples: u32, rng: &mut dyn Uniform, mut each: impl FnMut(&ApertureSample)) {
+    /// Aperture points for the local estimate of a scattering of `photon`
+    /// in `layer`: `samples` of them, each with its density (eq. 1 or the 24
+    /// slices, see `ApertureSampling`). Several uniform points are
+    /// stratified over the disk; the slices are built once.
+    fn sample_for_scatter(&self, world: &World, photon: &Photon, layer: usize, samples: u32, rng: &mut dyn Uniform, mut each: impl FnMut(&ApertureSample)) {
+        let (a, d) = (photon.position, photon.direction);
         let mut rng = DynUniform(rng);
         let use_slices = match self.sampling {
             ApertureSampling::UniformArea => false,
@@ -275,11 +276,11 @@ impl SemiAnalytic {
     /// its energy scaled by `share` and split over `samples` aperture points.
     #[allow(clippy::too_many_arguments)]
     fn scatter_into_aperture(&self, world: &World, photon: &Photon, layer: usize, share: f64, samples: u32, rng: &mut dyn Uniform, sink: &mut HistorySink) {
-        let (a, d) = (photon.position, photon.direction);
+        let d = photon.direction;
         let l = &world.medium.layers[layer];
         let n = d.cross(photon.reference);
         let energy_j = share * photon.weight_j * l.single_scattering_albedo / samples as f64;
-        self.sample_for_scatter(world, layer, a, d, samples, rng, |sample| {
+        self.sample_for_scatter(world, photon, layer, samples, rng, |sample| {
             // Scattering plane rotation, then the phase matrix (in sr⁻¹).
             let w = sample.direction;
             let (cp, sp) = stokes::azimuth_cs(w, photon.reference, n);

@@ -43,13 +43,19 @@ impl HistoryStratum {
     /// independent of its emission stratum, and nearby photons spread their
     /// blur evenly instead of at random.
     pub fn aperture_point(&self, rng: &mut impl Uniform) -> (f64, f64) {
+        let (u, v) = self.aperture_stratum().point(rng);
+        concentric_disk(u, v)
+    }
+
+    /// The stratum of the aperture square that this history takes among
+    /// those of its group.
+    fn aperture_stratum(&self) -> Stratum {
         let Stratum { index, count } = self.stratum;
         let group = index / APERTURE_GROUP;
         let first = group * APERTURE_GROUP;
         let size = APERTURE_GROUP.min(count - first);
         let slot = permute(index - first, size, splitmix64(self.key ^ group.wrapping_mul(0xd1b5_4a32_d192_ed03)));
-        let (u, v) = Stratum { index: slot, count: size }.point(rng);
-        concentric_disk(u, v)
+        Stratum { index: slot, count: size }
     }
 }
 
@@ -199,11 +205,7 @@ mod tests {
         // they come from once each.
         let mut cells = [0u32; 16];
         for index in 160..176 {
-            let hs = HistoryStratum { stratum: Stratum { index, count }, key: 99 };
-            let Stratum { index: i, count: n } = hs.stratum;
-            let group = i / APERTURE_GROUP;
-            let slot = permute(i - group * APERTURE_GROUP, APERTURE_GROUP.min(n - group * APERTURE_GROUP), splitmix64(99 ^ group.wrapping_mul(0xd1b5_4a32_d192_ed03)));
-            let (u, v) = Stratum { index: slot, count: 16 }.point(&mut rng);
+            let (u, v) = HistoryStratum { stratum: Stratum { index, count }, key: 99 }.aperture_stratum().point(&mut rng);
             cells[(v * 4.0) as usize * 4 + (u * 4.0) as usize] += 1;
         }
         assert!(cells.iter().all(|&c| c == 1), "{cells:?}");
