@@ -137,13 +137,10 @@ fn replicate(sc: &Scene, photons: u64, seed: u64, replicas: u32) -> Result<Repli
     let mut order_spread: [Vec<f64>; 4] = Default::default();
     for (p, &m) in mean.iter().enumerate() {
         if peak > 0.0 && m >= 0.1 * peak {
-            let var = images.iter().map(|i| (i[p] - m).powi(2)).sum::<f64>() / (runs - 1.0);
-            spread.push(var.sqrt() / m);
+            spread.push(std_dev(images.iter().map(|i| i[p])) / m);
             level.extend(images.iter().map(|i| i[p] / m));
             for (k, s) in order_spread.iter_mut().enumerate() {
-                let om = order_images.iter().map(|o| o[k][p]).sum::<f64>() / runs;
-                let ov = order_images.iter().map(|o| (o[k][p] - om).powi(2)).sum::<f64>() / (runs - 1.0);
-                s.push(ov.sqrt() / m);
+                s.push(std_dev(order_images.iter().map(|o| o[k][p])) / m);
             }
         }
     }
@@ -159,6 +156,13 @@ fn replicate(sc: &Scene, photons: u64, seed: u64, replicas: u32) -> Result<Repli
         typical_to_mean: median(&mut level),
         order_spread_error: order_spread.map(|mut s| median(&mut s)),
     })
+}
+
+/// Sample standard deviation of one pixel's values across the runs.
+fn std_dev(values: impl Iterator<Item = f64>) -> f64 {
+    let v: Vec<f64> = values.collect();
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (v.len() as f64 - 1.0)).sqrt()
 }
 
 /// CPU time at which the median per-pixel error would reach `target`,

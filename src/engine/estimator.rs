@@ -36,8 +36,9 @@ pub struct Detection {
 #[derive(Debug, Default)]
 pub struct HistorySink {
     pub detections: Vec<Detection>,
-    /// The history's stratum (semi-analytic mode with stratified emission),
-    /// until its uncollided reflection estimate has used it.
+    /// The history's stratum (semi-analytic mode with stratified emission):
+    /// read for the emitted direction, then taken by the uncollided
+    /// reflection estimate for its aperture point.
     pub stratum: Option<super::stratify::HistoryStratum>,
 }
 

@@ -102,7 +102,7 @@ pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fracti
     let first = tb.bin_of(gate.delay_s.max(tb.start_s)).unwrap_or(0);
     let last = tb.bin_of((gate.delay_s + gate.width_s).min(tb.end_s() - 1e-15)).unwrap_or(tb.bins - 1);
     let mut pixels = GatedPixels::new(scene.camera.pixels, first, last);
-    let mut by_order: Vec<GatedPixels> = (0..4).map(|o| GatedPixels::of_order(scene.camera.pixels, first, last, Some(o))).collect();
+    let mut by_order: [GatedPixels; 4] = std::array::from_fn(|o| GatedPixels::of_order(scene.camera.pixels, first, last, Some(o as u8)));
     let opts = RenderOptions { photons, seed, threads: Some(1) };
     let cpu_start = process_cpu_s();
     let r = {
@@ -157,8 +157,7 @@ pub fn measure(scene: &Scene, mode: Mode, photons: u64, seed: u64, signal_fracti
         order_median_relative_error,
         order_energy_share,
     };
-    let [o0, o1, o2, o3]: [GatedPixels; 4] = by_order.try_into().unwrap_or_else(|_| unreachable!("four order classes"));
-    Ok(Measurement { report, result: r, order_images: [o0.sum, o1.sum, o2.sum, o3.sum] })
+    Ok(Measurement { report, result: r, order_images: by_order.map(|o| o.sum) })
 }
 
 /// User + system CPU time of this process, s.

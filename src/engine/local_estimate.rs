@@ -360,7 +360,7 @@ impl SemiAnalytic {
             path_m: photon.path_m + link.distance_m,
             ..*photon
         };
-        self.scatter_into_aperture(world, &at_y, link.layer, 1.0, world.window.map_or(1, |w| w.volume_aperture_samples), rng, sink);
+        self.scatter_into_aperture(world, &at_y, link.layer, 1.0, volume_aperture_samples(world), rng, sink);
     }
 
     /// The volume estimate at a scattering: light scattered at
@@ -378,7 +378,7 @@ impl SemiAnalytic {
         at_y.position = link.point;
         // I′·e^−τ·σ(y)/r² over p_cam, times the camera share p_cam/(p_cam + p_nat).
         at_y.weight_j = photon.weight_j * l.single_scattering_albedo * intensity * link.attenuation / (link.p_cam + p_nat);
-        self.scatter_into_aperture(world, &at_y, link.layer, 1.0, world.window.map_or(1, |w| w.volume_aperture_samples), rng, sink);
+        self.scatter_into_aperture(world, &at_y, link.layer, 1.0, volume_aperture_samples(world), rng, sink);
     }
 
     /// Draws a scattering point y on a camera ray (uniform tangent point,
@@ -573,6 +573,11 @@ fn flight_attenuation(world: &World, x: DVec3, y: DVec3) -> (DVec3, f64) {
     let u = to_y / r;
     let tau = world.medium.optical_depth(x, u, r);
     (u, world.medium.sigma_at(y.z) * (-tau).exp() / (r * r))
+}
+
+/// Aperture points for each volume-estimate point (1 without variance reduction).
+fn volume_aperture_samples(world: &World) -> u32 {
+    world.window.map_or(1, |w| w.volume_aperture_samples)
 }
 
 /// Balance-heuristic share p_cam/(p_cam + p_nat) of the camera-side

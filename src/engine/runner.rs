@@ -9,7 +9,7 @@ use super::geometry::Geometry;
 use super::local_estimate::{ApertureSampling, SemiAnalytic};
 use super::medium::StratifiedMedium;
 use super::result::{EnergyBudget, RenderResult, Tally, ORDER_CLASSES};
-use super::source::{SourceSet, Uniform};
+use super::source::{splitmix64, SourceSet, Uniform};
 use super::stratify::{HistoryStratum, Stratum};
 use super::transport::{run_history, HistoryCounts, World};
 use super::variance_reduction::WeightWindow;
@@ -40,13 +40,6 @@ impl Uniform for ChunkRng {
         // 53 random bits → [0, 1).
         (self.0.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
-}
-
-fn splitmix64(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    x ^ (x >> 31)
 }
 
 /// What one chunk produced.
@@ -346,9 +339,9 @@ fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, ph
     };
     for j in 0..photons {
         sink.detections.clear();
-        let stratum = stratified.then_some(Stratum { index: chunk * CHUNK_PHOTONS + j, count: total });
-        sink.stratum = stratum.map(|stratum| HistoryStratum { stratum, key: seed });
-        run_history(world, estimator, stratum, &mut rng, &mut sink, &mut out.budget, &mut out.counts, &mut stack);
+        let stratum = Stratum { index: chunk * CHUNK_PHOTONS + j, count: total };
+        sink.stratum = stratified.then_some(HistoryStratum { stratum, key: seed });
+        run_history(world, estimator, &mut rng, &mut sink, &mut out.budget, &mut out.counts, &mut stack);
         if !sink.detections.is_empty() {
             out.detections.extend_from_slice(&sink.detections);
             out.history_ends.push(out.detections.len() as u32);

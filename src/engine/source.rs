@@ -31,6 +31,15 @@ pub struct SourceSet {
     pub total_energy_j: f64,
 }
 
+/// SplitMix64 (Steele, Lea and Flood 2014): a bijective 64-bit mixer, for
+/// deriving independent seeds and keys from one.
+pub fn splitmix64(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    x ^ (x >> 31)
+}
+
 /// A stream of uniform numbers in [0, 1).
 pub trait Uniform {
     fn uniform(&mut self) -> f64;

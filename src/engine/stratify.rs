@@ -12,7 +12,7 @@
 //! upper bound: it also counts the spread between strata, which the
 //! stratified estimate does not have.
 
-use super::source::Uniform;
+use super::source::{splitmix64, Uniform};
 
 /// Photon `index` of a render of `count` photons.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -81,13 +81,6 @@ pub fn permute(index: u64, count: u64, key: u64) -> u64 {
     }
 }
 
-fn splitmix64(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    x ^ (x >> 31)
-}
-
 /// At least this many Hilbert cells per stratum, so that strata are made of
 /// several cells and keep the curve's compact shape.
 const CELLS_PER_STRATUM: u64 = 16;
@@ -116,12 +109,9 @@ impl Stratum {
 
 /// Smallest order k with 4^k ≥ CELLS_PER_STRATUM · count.
 fn hilbert_order(count: u64) -> u32 {
-    let need = (count as u128) * CELLS_PER_STRATUM as u128;
-    let mut k = 0;
-    while k < MAX_ORDER && (1u128 << (2 * k)) < need {
-        k += 1;
-    }
-    k
+    let need = (count.max(1) as u128) * CELLS_PER_STRATUM as u128;
+    // Bits of need − 1, halved and rounded up: 4^k ≥ need.
+    (128 - (need - 1).leading_zeros()).div_ceil(2).min(MAX_ORDER)
 }
 
 /// Cell (x, y) of the order-`order` Hilbert curve at distance `h` along it.
@@ -167,6 +157,12 @@ mod tests {
     use super::*;
     use crate::engine::source::test_rng::Lcg;
 
+    /// χ² of counts against equal expected counts.
+    fn chi2(counts: &[u32]) -> f64 {
+        let e = counts.iter().sum::<u32>() as f64 / counts.len() as f64;
+        counts.iter().map(|&k| (k as f64 - e).powi(2) / e).sum()
+    }
+
     #[test]
     fn permutation_is_a_bijection() {
         for count in [1u64, 2, 3, 7, 16, 1000, 4097] {
@@ -195,10 +191,6 @@ mod tests {
             rings[((r2 * 8.0) as usize).min(7)] += 1;
             sectors[(((y.atan2(x) + std::f64::consts::PI) / std::f64::consts::TAU * 16.0) as usize).min(15)] += 1;
         }
-        let chi2 = |c: &[u32]| {
-            let e = count as f64 / c.len() as f64;
-            c.iter().map(|&k| (k as f64 - e).powi(2) / e).sum::<f64>()
-        };
         assert!(chi2(&rings) < 24.3, "rings χ² {}", chi2(&rings));
         assert!(chi2(&sectors) < 37.7, "sectors χ² {}", chi2(&sectors));
         // Within a group the 16 points fill the 4 × 4 cells of the square
@@ -242,9 +234,7 @@ mod tests {
             assert!((0.0..1.0).contains(&x) && (0.0..1.0).contains(&y));
             grid[(y * 16.0) as usize * 16 + (x * 16.0) as usize] += 1;
         }
-        let e = count as f64 / 256.0;
-        let chi2: f64 = grid.iter().map(|&c| (c as f64 - e).powi(2) / e).sum();
-        assert!(chi2 < 330.0, "χ² {chi2}");
+        assert!(chi2(&grid) < 330.0, "χ² {}", chi2(&grid));
     }
 
     /// Stratification is what it is for: with one point per stratum, the
@@ -279,10 +269,6 @@ mod tests {
             let s = ((y.atan2(x) + std::f64::consts::PI) / std::f64::consts::TAU * 16.0) as usize;
             sectors[s.min(15)] += 1;
         }
-        let chi2 = |c: &[u32]| {
-            let e = n as f64 / c.len() as f64;
-            c.iter().map(|&k| (k as f64 - e).powi(2) / e).sum::<f64>()
-        };
         assert!(chi2(&rings) < 24.3, "rings χ² {}", chi2(&rings));
         assert!(chi2(&sectors) < 37.7, "sectors χ² {}", chi2(&sectors));
     }

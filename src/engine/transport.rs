@@ -9,7 +9,6 @@ use super::geometry::{self, Geometry, SurfaceId};
 use super::medium::{FreePath, StratifiedMedium};
 use super::result::EnergyBudget;
 use super::source::{SourceSet, Uniform};
-use super::stratify::Stratum;
 use super::variance_reduction::{mixture_weight, truncated_optical_depth, ReceiverCone, VrCounts, WeightWindow, MIN_FORCED_OPTICAL_DEPTH};
 use crate::optics::phase::sample_azimuth;
 use crate::optics::stokes::{self, Stokes};
@@ -90,19 +89,17 @@ pub struct Branch {
 
 /// Runs one photon history: the launched photon and every branch that
 /// forced collisions and splitting make of it, all scored into `sink`.
-/// `stratum` stratifies the emitted direction (semi-analytic mode).
-#[allow(clippy::too_many_arguments)]
+/// The sink's stratum, when set, stratifies the emitted direction.
 pub fn run_history(
     world: &World,
     estimator: &dyn Estimator,
-    stratum: Option<Stratum>,
     rng: &mut impl Uniform,
     sink: &mut HistorySink,
     budget: &mut EnergyBudget,
     counts: &mut HistoryCounts,
     stack: &mut Vec<Branch>,
 ) {
-    let e = world.sources.emit(rng, stratum);
+    let e = world.sources.emit(rng, sink.stratum.map(|h| h.stratum));
     let photon = Photon {
         position: e.position,
         direction: e.direction,

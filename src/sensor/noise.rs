@@ -13,12 +13,7 @@ use rand::Rng;
 use rand_pcg::Pcg64;
 use std::sync::OnceLock;
 
-pub fn splitmix64(mut x: u64) -> u64 {
-    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    x ^ (x >> 31)
-}
+pub use crate::engine::source::splitmix64;
 
 /// The random number source of one row of one frame.
 pub struct RowRng {
