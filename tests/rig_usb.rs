@@ -1,7 +1,8 @@
 //! The rig with a USB bulk link on the mock twin (protocols/ugcp.md
 //! section 12), the client through `UsbStream`: frames bit-identical to
 //! the source at full and high speed for a payload that is an exact
-//! multiple of both packet sizes; a stall and an unplug mid-acquisition
+//! multiple of both packet sizes, and with chunks whose transfers are
+//! (so that each needs its ZLP); a stall and an unplug mid-acquisition
 //! are counted and survived; malformed and oversize transfers are counted.
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -34,11 +35,15 @@ impl Bench {
 }
 
 fn setup(mps: usize) -> (Client<UsbStream<MockUsbHost>>, MockUsbDevice, Bench) {
+    setup_chunked(mps, None)
+}
+
+fn setup_chunked(mps: usize, chunk_bytes: Option<usize>) -> (Client<UsbStream<MockUsbHost>>, MockUsbDevice, Bench) {
     let sources: Vec<Box<dyn FrameSource>> = vec![Box::new(TestPattern::new(W, H))];
     let mut rig = Rig::new(sources, RigConfig { server: ServerConfig::default(), heartbeat: Duration::from_millis(50) }).unwrap();
     let (dev, host) = pair(mps);
     let roles = Roles::CONTROL | Roles::FRAMES | Roles::STATUS;
-    add_usb(&mut rig, "usb:mock", roles, Box::new(dev.clone()), Duration::from_millis(100)).unwrap();
+    add_usb(&mut rig, "usb:mock", roles, Box::new(dev.clone()), Duration::from_millis(100), chunk_bytes).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     let thread = std::thread::spawn(move || {
@@ -69,10 +74,14 @@ fn arm(c: &mut Client<UsbStream<MockUsbHost>>, readout_us: &str) {
     c.set("UndReadoutTime", readout_us).unwrap();
 }
 
+/// With `chunk_bytes` 4070 a full FrameChunk is a 4096-byte transfer, an
+/// exact multiple of both packet sizes: each needs its ZLP.
+const ZLP_CHUNK: usize = 4096 - undique::link::usb::CHUNK_OVERHEAD;
+
 #[test]
 fn usb_frames_are_bit_identical_at_both_speeds() {
-    for mps in [FULL_SPEED_PACKET, HIGH_SPEED_PACKET] {
-        let (mut c, dev, bench) = setup(mps);
+    for (mps, chunk) in [(FULL_SPEED_PACKET, None), (HIGH_SPEED_PACKET, None), (FULL_SPEED_PACKET, Some(ZLP_CHUNK)), (HIGH_SPEED_PACKET, Some(ZLP_CHUNK))] {
+        let (mut c, dev, bench) = setup_chunked(mps, chunk);
         let id = c.identify().unwrap();
         assert_eq!((id.width as usize, id.height as usize), (W, H));
         arm(&mut c, "0");
@@ -86,7 +95,12 @@ fn usb_frames_are_bit_identical_at_both_speeds() {
         assert_eq!((s.device.frames_sent, s.device.frames_dropped), (4, 0), "{s:#?}");
         assert_eq!(s.links[0].rx.frames_dropped, 0);
         assert!(dev.stats().packets > 0);
+        if chunk.is_some() {
+            // One full chunk per frame: its transfer ended with a ZLP.
+            assert!(dev.stats().zlps >= 4, "{mps}: {:?}", dev.stats());
+        }
         assert_eq!(c.stats().frames_incomplete, 0);
+        assert_eq!(c.stats().rx.frames_dropped, 0);
     }
 }
 

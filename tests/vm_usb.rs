@@ -19,7 +19,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use undique::client::usb::{RusbHost, UsbStream, UsbTarget};
-use undique::client::Client;
+use undique::client::{Client, ClientError};
 use undique::link::usb::BulkHost;
 use undique::sensor::GateSpec;
 use undique::server::rig::{Rig, RigStats};
@@ -147,7 +147,7 @@ fn bench<S: std::io::Read + std::io::Write>(c: &mut Client<S>, reference: &mut R
     }
     let secs = (t0.elapsed() - checking).as_secs_f64();
     let n = n - lost;
-    println!("BENCH {what}: {lost} frame(s) lost (5 s timeout each, included in the time)");
+    println!("BENCH {what}: {lost} frame(s) lost (5 s timeout each, included in the time); client {:?}", c.stats());
     assert!(n > 0, "{what}: no frame at all");
     lat.sort();
     println!(
@@ -176,10 +176,20 @@ fn functionfs_gadget_with_rusb_client() {
     if !in_vm() {
         return;
     }
-    let (rig, mut reference) = RunningRig::start(64, &["usb-gadget,serial=UQ-RUSB,udc=dummy_udc.0"]);
+    // chunk_bytes=4070: each full FrameChunk is a 4096-byte transfer, 8 packets of 512, so the
+    // gadget must end it with a ZLP (without one the host would run two chunks together)
+    let (rig, mut reference) = RunningRig::start(64, &["usb-gadget,serial=UQ-RUSB,udc=dummy_udc.0,chunk_bytes=4070"]);
     let mut c = usb_client("UQ-RUSB");
     // dummy_hcd is high speed: 512-byte packets; the 64x64 Mono16 payload (8192 B) is 16 of them
     assert_eq!(c.stream_mut().host_mut().max_packet_size(), 512);
+    // The OUT side's ZLP: a request of exactly 512 bytes (10 header + 498 payload + 4 CRC) of a
+    // type the device does not know. Without the host's ZLP the device would run it together
+    // with the next request and drop both; with it, the device answers UnknownMessage.
+    let seq = c.send_custom(0x7E, 1, &[0xA5; 498]).unwrap();
+    match c.expect_reply(seq) {
+        Err(ClientError::Device { code: 0x0002, .. }) => {}
+        other => panic!("a 512-byte request: want UnknownMessage, got {other:?}"),
+    }
     arm(&mut c, 64);
     let mut nonzero = 0;
     for i in 0..30 {
@@ -192,14 +202,19 @@ fn functionfs_gadget_with_rusb_client() {
         c.recycle(f);
     }
     assert!(nonzero > 5, "only {nonzero} frames had signal");
-    // Requests whose transfer is an exact multiple of 64 and of 512 need the host's ZLP:
-    // a Ping is 18 B; a WriteFeature with a string is 10 + 2 + 1 + 1 + len + 4. None is
-    // a string feature we can write, so the OUT side's ZLP is checked by pyusb's and rusb's
-    // short transfers only (see docs/vm-tests.md).
     let st = c.stream_mut().stats();
-    println!("usb link stats (client): {st:?}; client stats {:?}", c.stats());
+    let cs = c.stats();
+    println!("usb link stats (client): {st:?}; client stats {cs:?}");
     assert_eq!((st.disconnects, st.oversize, st.stalls), (0, 0, 0));
-    print_stats(&rig.stop());
+    // 30 frames of 8192 B in chunks of 4070: two 4096-byte transfers each, ended by ZLPs
+    assert_eq!(st.zlp_transfers_in, 60, "{st:?}");
+    assert_eq!((cs.frames_incomplete, cs.chunks_orphaned, cs.rx.frames_dropped, cs.rx.seq_gaps), (0, 0, 0, 0), "{cs:?}");
+    let stats = rig.stop();
+    print_stats(&stats);
+    let stats = stats.expect("the rig stopped");
+    let l = &stats.links[0];
+    assert_eq!((l.rx.frames_dropped, l.send_errors, l.tx_lost.frames), (0, 0, 0), "{l:?}");
+    assert!(l.rx.frames_ok >= 35, "the rig's count of good requests: {l:?}");
 }
 
 #[test]
@@ -208,7 +223,8 @@ fn pyusb_third_party_client() {
     if !in_vm() {
         return;
     }
-    let (rig, mut reference) = RunningRig::start(64, &["usb-gadget,serial=UQ-PYUSB,udc=dummy_udc.3"]);
+    // As above, every full chunk a 4096-byte transfer ended by a ZLP, which pyusb must honour.
+    let (rig, mut reference) = RunningRig::start(64, &["usb-gadget,serial=UQ-PYUSB,udc=dummy_udc.3,chunk_bytes=4070"]);
     let out = std::env::temp_dir().join("usb_ugcp_frame.bin");
     let _ = std::fs::remove_file(&out);
     let (delay, width) = (5120u64, 2500u64);
@@ -224,6 +240,8 @@ fn pyusb_third_party_client() {
     assert!(o.status.success(), "usb_ugcp.py failed");
     let last = stdout.lines().last().unwrap();
     assert!(last.contains("\"ok\": true") && last.contains("\"max_packet\": 512"), "{last}");
+    // 3 frames of 8192 B in chunks of 4070: 2 transfers of 4096 B (8 × 512, then a ZLP) each
+    assert!(last.contains("\"exact_multiples_in\": 6,"), "pyusb saw no ZLP-ended transfers: {last}");
     // the last frame's id from the summary
     let fid: u64 = last.rsplit("\"frame_id\": ").next().unwrap().split(',').next().unwrap().trim().parse().unwrap();
     let data = std::fs::read(&out).unwrap();
@@ -315,38 +333,62 @@ fn udc_unbind_and_rebind_mid_acquisition() {
         reference.check(&f, "before unplug");
         c.recycle(f);
     }
-    // Mid-acquisition: triggers in flight, then the UDC is unbound (an unplug).
-    for i in 0..3 {
-        c.trigger(50 + i, gate_of(50 + i)).unwrap();
+    // Mid-acquisition: free-running at 50 frames/s, then the UDC is unbound (an unplug) for
+    // 2 s, then bound again. The client keeps every frame id it completes.
+    c.execute("AcquisitionStop").unwrap();
+    c.set("TriggerMode", "Off").unwrap();
+    c.set("AcquisitionFrameRate", "50").unwrap();
+    c.execute("AcquisitionStart").unwrap();
+    let mut ids = Vec::new();
+    fn take(c: &mut Client<UsbStream<RusbHost>>, reference: &mut Reference, ids: &mut Vec<u64>) {
+        while let Some(f) = c.try_frame() {
+            reference.check(&f, "streaming");
+            ids.push(f.header.frame_id);
+            c.recycle(f);
+        }
+    }
+    while ids.len() < 10 {
+        let f = c.recv_frame(Duration::from_secs(20)).expect("streaming before the unplug");
+        reference.check(&f, "before unplug");
+        ids.push(f.header.frame_id);
+        c.recycle(f);
     }
     std::fs::write(&udc_file, "\n").unwrap();
-    println!("unbound {}", udc_file.display());
+    println!("unbound {} after frame {:?}", udc_file.display(), ids.last());
     // The client notices (NoDevice) while it polls; the device is gone for 2 s.
     let t = Instant::now();
     while t.elapsed() < Duration::from_secs(2) {
         let _ = c.poll();
+        take(&mut c, &mut reference, &mut ids);
     }
-    let lost_frames = c.try_frame().map_or(0, |_| 1);
-    let _ = lost_frames;
+    let before_replug = ids.len();
     std::fs::write(&udc_file, "dummy_udc.4").unwrap();
     println!("bound again");
-    // Our client reopens by itself: retry Identify until it answers (60 s, TCG enumeration).
+    // Our client reopens by itself while it polls: frames come again (60 s, TCG enumeration).
     let deadline = Instant::now() + Duration::from_secs(60);
-    let id = loop {
-        match c.identify() {
-            Ok(id) => break id,
-            Err(e) => {
-                assert!(Instant::now() < deadline, "no Identify after the rebind: {e}");
-                std::thread::sleep(Duration::from_millis(200));
-            }
-        }
-    };
-    assert_eq!(id.width, 64);
+    while ids.len() < before_replug + 10 {
+        assert!(Instant::now() < deadline, "no frames after the rebind");
+        let _ = c.poll();
+        take(&mut c, &mut reference, &mut ids);
+    }
     let st = c.stream_mut().stats();
     println!("usb link stats after replug (client): {st:?}");
     assert!(st.disconnects >= 1 && st.reconnects >= 1, "{st:?}");
-    // The device kept its state (armed): frames again, bit-identical.
+    c.execute("AcquisitionStop").unwrap();
     let _ = c.drain_for(Duration::from_millis(500));
+    take(&mut c, &mut reference, &mut ids);
+    // Frame ids are consecutive at the device: what the client misses is what was lost.
+    assert!(ids.windows(2).all(|w| w[0] < w[1]), "frame ids out of order: {ids:?}");
+    let missing = (ids[ids.len() - 1] - ids[0] + 1) - ids.len() as u64;
+    // The device's own count, over the wire.
+    let lost_by_device = c.get("UndFramesLostOnLinkCount").unwrap().as_i64().unwrap() as u64;
+    let dropped_by_device = c.get("UndFramesDroppedCount").unwrap().as_i64().unwrap() as u64;
+    assert_eq!(missing, lost_by_device + dropped_by_device, "UndFramesLostOnLinkCount + UndFramesDroppedCount");
+    let id = c.identify().unwrap();
+    assert_eq!(id.width, 64);
+    // The device kept its state: triggered frames again, bit-identical.
+    c.set("TriggerMode", "On").unwrap();
+    c.execute("AcquisitionStart").unwrap();
     for i in 0..5 {
         let f = c.trigger_and_wait(200 + i, gate_of(200 + i), Duration::from_secs(20)).unwrap_or_else(|e| panic!("after replug {i}: {e}"));
         reference.check(&f, "after replug");
@@ -354,5 +396,12 @@ fn udc_unbind_and_rebind_mid_acquisition() {
     }
     let cs = c.stats();
     println!("client stats after replug: {cs:?}; usb {:?}", c.stream_mut().stats());
-    print_stats(&rig.stop());
+    let stats = rig.stop();
+    print_stats(&stats);
+    let stats = stats.expect("the rig stopped");
+    let (lost_on_link, dropped) = (stats.links[0].tx_lost.frames, stats.device.frames_dropped);
+    println!("UNPLUG: client missed {missing} frame ids; device: {lost_on_link} frames lost on the link, {dropped} dropped before it");
+    assert!(missing > 0, "2 s unplugged at 50 frames/s lost nothing?");
+    // Counted on both sides, and the same frames.
+    assert_eq!(missing, lost_on_link + dropped, "client and device disagree on the losses: {stats:#?}");
 }

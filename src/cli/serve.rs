@@ -104,8 +104,9 @@ pub struct BenchLinkArgs {
     pub(crate) baud: Vec<u32>,
 
     /// Over USB bulk instead: `mock` (the in-memory bulk pipe, 512-byte
-    /// packets; `mock:64` for full speed) or `gadget[:UDC]` (the FunctionFS
-    /// gadget on a real or dummy UDC, with the rusb client on this machine).
+    /// packets; `mock:64` for full speed), `gadget[:UDC]` (the FunctionFS
+    /// gadget on a real or dummy UDC, with the rusb client on this machine)
+    /// or `acm[:UDC]` (its CDC-ACM function, the client on /dev/ttyACM*).
     #[arg(long, value_name = "USB")]
     pub(crate) usb: Option<String>,
 

@@ -154,6 +154,21 @@ pub trait DatagramDevice: Send {
 
     /// A second handle on the same link (see [`Device::try_clone`]).
     fn try_clone(&self) -> Result<Box<dyn DatagramDevice>, LinkError>;
+
+    /// What the link lost after `send_datagram` had accepted it: a link
+    /// that queues datagrams for a writer thread (the USB gadget) learns of
+    /// a failed write only later.
+    fn tx_losses(&self) -> TxLosses {
+        TxLosses::default()
+    }
+}
+
+/// Datagrams accepted for sending that never reached the wire, and the
+/// distinct images (frame ids of FrameHeader/FrameChunk) they belonged to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TxLosses {
+    pub datagrams: u64,
+    pub frames: u64,
 }
 
 impl<D: Device + ?Sized> Device for Box<D> {

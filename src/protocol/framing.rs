@@ -107,6 +107,19 @@ impl<T: AsRef<[u8]>> Frame<T> {
     pub fn reference(&self) -> u32 {
         le32(&self.buffer.as_ref()[field::REF])
     }
+    /// The frame id of a FrameHeader or FrameChunk (the first 8 bytes of
+    /// both payloads), without decoding the message: a link that lost a
+    /// datagram can tell which image it belonged to.
+    pub fn image_frame_id(&self) -> Option<u64> {
+        let b = self.buffer.as_ref();
+        let t = *b.get(field::TYPE)?;
+        if t != super::message::msg_type::FRAME_HEADER && t != super::message::msg_type::FRAME_CHUNK {
+            return None;
+        }
+        let id = b.get(HEADER_LEN..HEADER_LEN + 8)?;
+        Some(u64::from_le_bytes(id.try_into().ok()?))
+    }
+
     pub fn payload(&self) -> &[u8] {
         let b = self.buffer.as_ref();
         &b[HEADER_LEN..b.len() - CRC_LEN]

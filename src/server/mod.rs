@@ -75,6 +75,9 @@ pub struct ServerStats {
     pub rx: DecoderStats,
     /// Triggers received on any link (each gave a frame, an Overtrigger or an error).
     pub triggers: u64,
+    /// Frames sent to a link that never reached the wire (see
+    /// `DatagramDevice::tx_losses`), over all links of a rig.
+    pub frames_lost_on_link: u64,
 }
 
 struct Slot {
@@ -625,6 +628,7 @@ impl Core {
             Key::UndRxFramesDropped => int(s.rx.frames_dropped),
             Key::UndRxBytesDropped => int(s.rx.bytes_dropped),
             Key::UndRxSequenceGaps => int(s.rx.seq_gaps),
+            Key::UndFramesLostOnLinkCount => int(s.frames_lost_on_link),
             _ => Value::Integer(0),
         }
     }

@@ -36,6 +36,7 @@ keys!(
     UndAnalyzerRetardance,
     UndSceneSelector, UndSceneCount, UndSceneName,
     UndFramesSent, UndOvertriggerCount, UndFramesDroppedCount, UndRxFramesDropped, UndRxBytesDropped, UndRxSequenceGaps,
+    UndFramesLostOnLinkCount,
 );
 
 /// Feature id → key, for every id of the table (ids are small).

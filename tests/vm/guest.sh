@@ -4,10 +4,7 @@
 # (CAN FD, mtu 72), runs the steps (default: all, or $UNDIQUE_VM_STEPS), prints
 # "RESULT <step>: PASS|FAIL|SKIP ..." per step and, last, exactly one line "N passed, N failed"
 # (CI reads it). Exits 1 if any step failed. A SKIP counts neither as pass nor fail.
-# rust-vm-usb-tests runs only when named (`tools/vm-test tests/vm/guest.sh rust-vm-usb-tests`):
-# a FunctionFS transfer is lost now and then under TCG (issue #12), so it is not in the default
-# list that CI runs.
-ALL_STEPS="smoke-vcan smoke-python-can smoke-isotp isotp-ugcp-client can-controller-client rust-vm-tests"
+ALL_STEPS="smoke-vcan smoke-python-can smoke-isotp isotp-ugcp-client can-controller-client rust-vm-tests rust-vm-usb-tests"
 HERE=$(cd "$(dirname "$0")" && pwd)
 PY=${PYTHON:-python3}
 TMP=$(mktemp -d /tmp/guest.XXXXXX)

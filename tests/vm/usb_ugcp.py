@@ -90,6 +90,7 @@ class Dev:
         self.seq = 0
         self.timeout_ms = int(timeout_s * 1000)
         self.transfers_in = 0
+        self.exact_multiples_in = 0  # transfers that ended with the device's ZLP
 
     def send(self, mtype, payload=b""):
         seq = self.seq
@@ -103,6 +104,8 @@ class Dev:
     def recv(self):
         t = self.ep_in.read(4608, self.timeout_ms)
         self.transfers_in += 1
+        if len(t) % self.mps == 0:
+            self.exact_multiples_in += 1
         return unframe(t)
 
     def request(self, mtype, payload, want):
@@ -192,6 +195,7 @@ def main():
         "identify": {"version": "%d.%d" % (vmaj, vmin), "digest": "%08x" % digest, "width": w, "height": h,
                      "scenes": scenes, "vendor": vendor, "model": model, "serial": serial, "firmware": fw},
         "read_width": width, "max_packet": dev.mps, "transfers_in": dev.transfers_in,
+        "exact_multiples_in": dev.exact_multiples_in,
         "frames": frames, "ok": True}}))
 
 

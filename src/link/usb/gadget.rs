@@ -12,12 +12,12 @@
 //! blocking I/O, and [`FfsLink`] waits on channels with the rig's timeouts.
 
 use super::{needs_zlp, GadgetConfig, FULL_SPEED_PACKET, MAX_TRANSFER, RX_BUFFER};
-use crate::link::{DatagramDevice, LinkError};
+use crate::link::{DatagramDevice, LinkError, TxLosses};
 use std::fs::{self, File};
 use std::io::{Read, Write};
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -257,11 +257,45 @@ fn max_packet(ep: &File) -> usize {
     }
 }
 
+/// What the OUT reader hands over: a transfer in a pooled buffer, or what
+/// went wrong.
 type Rx = Result<Vec<u8>, LinkError>;
+
+/// Buffers of [`MAX_TRANSFER`] bytes, allocated when the link opens and
+/// passed between the rig and the endpoint threads, so that no transfer
+/// allocates.
+#[derive(Clone)]
+struct Pool(Arc<Mutex<Vec<Vec<u8>>>>);
+
+impl Pool {
+    fn new(n: usize) -> Pool {
+        Pool(Arc::new(Mutex::new((0..n).map(|_| Vec::with_capacity(RX_BUFFER)).collect())))
+    }
+
+    fn take(&self) -> Option<Vec<u8>> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).pop()
+    }
+
+    fn give(&self, mut b: Vec<u8>) {
+        b.clear();
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).push(b);
+    }
+}
+
+/// Bulk IN writes that failed after the rig had queued them.
+#[derive(Default)]
+struct InLosses {
+    transfers: AtomicU64,
+    frames: AtomicU64,
+}
 
 struct Inner {
     rx: Mutex<Receiver<Rx>>,
     tx: SyncSender<Vec<u8>>,
+    /// Free buffers for `tx` (the rig's side of bulk IN) and for the reader.
+    tx_pool: Pool,
+    rx_pool: Pool,
+    losses: Arc<InLosses>,
     stop: Arc<AtomicBool>,
     threads: Mutex<Vec<JoinHandle<()>>>,
     gadget: Mutex<Gadget>,
@@ -296,9 +330,14 @@ impl FfsLink {
         let mut ep0 = fs::OpenOptions::new().read(true).write(true).open(&p0).map_err(io("cannot open", &p0))?;
         ep0.write_all(&descriptors()).map_err(io("cannot write descriptors to", &p0))?;
         ep0.write_all(&strings()).map_err(io("cannot write strings to", &p0))?;
+        // Non-blocking: while the host has not configured the function (or
+        // has gone), a read or write fails at once with EAGAIN instead of
+        // waiting, so nothing queued for a departed host is sent to the next
+        // one. I/O on an enabled endpoint still waits for its completion.
         let open = |n: &str| {
+            use std::os::unix::fs::OpenOptionsExt;
             let p = dir.join(n);
-            fs::OpenOptions::new().read(true).write(true).open(&p).map_err(io("cannot open", &p))
+            fs::OpenOptions::new().read(true).write(true).custom_flags(nix::libc::O_NONBLOCK).open(&p).map_err(io("cannot open", &p))
         };
         let (ep_in, ep_out) = (open("ep1")?, open("ep2")?);
         gadget.bind()?;
@@ -306,6 +345,10 @@ impl FfsLink {
         let stop = Arc::new(AtomicBool::new(false));
         let (rx_tx, rx) = sync_channel(QUEUE);
         let (tx, tx_rx) = sync_channel::<Vec<u8>>(QUEUE);
+        // One buffer more than each queue holds: the one being written or
+        // read by the endpoint thread.
+        let (tx_pool, rx_pool) = (Pool::new(QUEUE + 1), Pool::new(QUEUE + 1));
+        let losses = Arc::new(InLosses::default());
         let spawn = |name: &str, f: Box<dyn FnOnce() + Send>| {
             std::thread::Builder::new().name(name.into()).spawn(f).map_err(io("cannot start a thread for", &dir))
         };
@@ -313,15 +356,15 @@ impl FfsLink {
         let threads = vec![
             spawn("undique-usb-ep0", Box::new(move || ep0_loop(ep0, s)))?,
             spawn("undique-usb-out", Box::new({
-                let s = stop.clone();
-                move || reader(ep_out, rx_tx, s)
+                let (s, pool) = (stop.clone(), rx_pool.clone());
+                move || reader(ep_out, rx_tx, pool, s)
             }))?,
             spawn("undique-usb-in", Box::new({
-                let s = stop.clone();
-                move || writer(ep_in, tx_rx, s)
+                let (s, pool, losses) = (stop.clone(), tx_pool.clone(), losses.clone());
+                move || writer(ep_in, tx_rx, pool, losses, s)
             }))?,
         ];
-        let inner = Inner { rx: Mutex::new(rx), tx, stop, threads: Mutex::new(threads), gadget: Mutex::new(gadget) };
+        let inner = Inner { rx: Mutex::new(rx), tx, tx_pool, rx_pool, losses, stop, threads: Mutex::new(threads), gadget: Mutex::new(gadget) };
         Ok((FfsLink { inner: Arc::new(inner) }, tty))
     }
 }
@@ -344,14 +387,25 @@ fn ep0_loop(mut ep0: File, stop: Arc<AtomicBool>) {
     }
 }
 
-/// Reads transfers off bulk OUT. A read ends at a short packet (or ZLP);
-/// a full buffer means a transfer too long for the mapping, discarded up
-/// to its end.
-fn reader(mut ep: File, out: SyncSender<Rx>, stop: Arc<AtomicBool>) {
-    let mut buf = vec![0u8; RX_BUFFER];
+/// Reads transfers off bulk OUT into pooled buffers. A read ends at a
+/// short packet (or ZLP); a full buffer means a transfer too long for the
+/// mapping, discarded up to its end.
+fn reader(mut ep: File, out: SyncSender<Rx>, pool: Pool, stop: Arc<AtomicBool>) {
+    let mut buf = [0u8; RX_BUFFER];
     let mut oversize = 0usize;
+    // Disconnected is reported once per absence of the host, not per poll.
+    let mut absent = false;
     while !stop.load(Ordering::Relaxed) {
         let r = match ep.read(&mut buf) {
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                // Not configured by a host (yet, or any more).
+                oversize = 0;
+                std::thread::sleep(Duration::from_millis(20));
+                if std::mem::replace(&mut absent, true) {
+                    continue;
+                }
+                Err(LinkError::Disconnected)
+            }
             Ok(n) if n == buf.len() => {
                 oversize += n;
                 continue;
@@ -359,16 +413,34 @@ fn reader(mut ep: File, out: SyncSender<Rx>, stop: Arc<AtomicBool>) {
             Ok(n) if oversize > 0 => Err(LinkError::Oversize { len: std::mem::take(&mut oversize) + n, max: MAX_TRANSFER }),
             Ok(0) => continue, // an empty transfer carries nothing
             Ok(n) if n > MAX_TRANSFER => Err(LinkError::Oversize { len: n, max: MAX_TRANSFER }),
-            Ok(n) => Ok(buf[..n].to_vec()),
+            Ok(n) => {
+                // The rig gives each buffer back once it has copied it; with
+                // all of them queued, wait for one (the queue is full anyway).
+                let mut b = loop {
+                    match pool.take() {
+                        Some(b) => break b,
+                        None if stop.load(Ordering::Relaxed) => return,
+                        None => std::thread::sleep(Duration::from_millis(1)),
+                    }
+                };
+                b.extend_from_slice(&buf[..n]);
+                Ok(b)
+            }
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
             Err(_) => {
                 // ESHUTDOWN / ECONNRESET: the host is gone or reset the bus;
                 // a partial transfer went with it.
                 oversize = 0;
                 std::thread::sleep(Duration::from_millis(20));
+                if std::mem::replace(&mut absent, true) {
+                    continue;
+                }
                 Err(LinkError::Disconnected)
             }
         };
+        if r.is_ok() {
+            absent = false;
+        }
         // Not a blocking send: with the rig gone nobody drains the queue, and
         // a reader stuck in send() would hang the join in Inner::drop.
         let mut r = r;
@@ -389,17 +461,32 @@ fn reader(mut ep: File, out: SyncSender<Rx>, stop: Arc<AtomicBool>) {
 }
 
 /// Writes transfers on bulk IN: one write() each, then a ZLP when the
-/// length is an exact multiple of the max packet size.
+/// length is an exact multiple of the max packet size. A write that fails
+/// (in flight when the host went away: ESHUTDOWN; no host: EAGAIN) is
+/// counted with the image it belonged to, and the writer goes on with the
+/// next one, so that what was queued for a departed host is not sent to
+/// the next.
 ///
 /// Ends when `stop` is set: `Inner` itself holds the sender, so waiting for
 /// the channel to close would hang `Inner::drop`'s join forever.
-fn writer(mut ep: File, input: Receiver<Vec<u8>>, stop: Arc<AtomicBool>) {
+fn writer(mut ep: File, input: Receiver<Vec<u8>>, pool: Pool, losses: Arc<InLosses>, stop: Arc<AtomicBool>) {
+    let mut last_lost_frame = None;
     loop {
         match input.recv_timeout(Duration::from_millis(50)) {
             Ok(t) => {
-                if ep.write_all(&t).is_ok() && needs_zlp(t.len(), max_packet(&ep)) {
-                    let _ = ep.write(&[]);
+                let ok = match ep.write(&t) {
+                    Ok(n) if n == t.len() => !needs_zlp(t.len(), max_packet(&ep)) || ep.write(&[]).is_ok(),
+                    _ => false,
+                };
+                if !ok {
+                    losses.transfers.fetch_add(1, Ordering::Relaxed);
+                    let id = crate::protocol::Frame::new_unchecked(&t[..]).image_frame_id();
+                    if id.is_some() && id != last_lost_frame {
+                        losses.frames.fetch_add(1, Ordering::Relaxed);
+                        last_lost_frame = id;
+                    }
                 }
+                pool.give(t);
             }
             Err(RecvTimeoutError::Timeout) if !stop.load(Ordering::Relaxed) => {}
             Err(_) => return,
@@ -412,17 +499,23 @@ impl DatagramDevice for FfsLink {
         if msg.len() > MAX_TRANSFER {
             return Err(LinkError::Oversize { len: msg.len(), max: MAX_TRANSFER });
         }
+        // The pool holds one buffer per free place in the queue (and one for
+        // the transfer being written): no buffer, no room.
         let deadline = Instant::now() + timeout;
-        let mut t = msg.to_vec();
-        loop {
-            match self.inner.tx.try_send(t) {
-                Ok(()) => return Ok(()),
-                Err(TrySendError::Disconnected(_)) => return Err(LinkError::Closed),
-                Err(TrySendError::Full(back)) if Instant::now() < deadline => {
-                    t = back;
-                    std::thread::sleep(Duration::from_micros(200));
-                }
-                Err(TrySendError::Full(_)) => return Err(LinkError::Stalled { written: 0, len: msg.len() }),
+        let mut t = loop {
+            match self.inner.tx_pool.take() {
+                Some(b) => break b,
+                None if Instant::now() < deadline => std::thread::sleep(Duration::from_micros(200)),
+                None => return Err(LinkError::Stalled { written: 0, len: msg.len() }),
+            }
+        };
+        t.extend_from_slice(msg);
+        match self.inner.tx.try_send(t) {
+            Ok(()) => Ok(()),
+            Err(TrySendError::Disconnected(_)) => Err(LinkError::Closed),
+            Err(TrySendError::Full(back)) => {
+                self.inner.tx_pool.give(back);
+                Err(LinkError::Stalled { written: 0, len: msg.len() })
             }
         }
     }
@@ -430,10 +523,15 @@ impl DatagramDevice for FfsLink {
     fn recv_datagram(&mut self, buf: &mut [u8], timeout: Duration) -> Result<Option<usize>, LinkError> {
         let rx = self.inner.rx.lock().unwrap_or_else(|e| e.into_inner());
         match rx.recv_timeout(timeout) {
-            Ok(Ok(t)) if t.len() > buf.len() => Err(LinkError::Oversize { len: t.len(), max: buf.len() }),
             Ok(Ok(t)) => {
-                buf[..t.len()].copy_from_slice(&t);
-                Ok(Some(t.len()))
+                let r = if t.len() > buf.len() {
+                    Err(LinkError::Oversize { len: t.len(), max: buf.len() })
+                } else {
+                    buf[..t.len()].copy_from_slice(&t);
+                    Ok(Some(t.len()))
+                };
+                self.inner.rx_pool.give(t);
+                r
             }
             Ok(Err(e)) => Err(e),
             Err(RecvTimeoutError::Timeout) => Ok(None),
@@ -447,6 +545,11 @@ impl DatagramDevice for FfsLink {
 
     fn try_clone(&self) -> Result<Box<dyn DatagramDevice>, LinkError> {
         Ok(Box::new(self.clone()))
+    }
+
+    fn tx_losses(&self) -> TxLosses {
+        let l = &self.inner.losses;
+        TxLosses { datagrams: l.transfers.load(Ordering::Relaxed), frames: l.frames.load(Ordering::Relaxed) }
     }
 }
 

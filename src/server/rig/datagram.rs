@@ -5,7 +5,7 @@
 //! datagrams sized so that each fits one datagram.
 
 use super::{Input, PortTx, ReaderCtx, Request};
-use crate::link::{DatagramDevice, LinkError};
+use crate::link::{DatagramDevice, LinkError, TxLosses};
 use crate::protocol::framing::MAX_FRAME_LEN;
 use crate::protocol::{Codec, Decoded, Decoder, EventRepr, FrameError, FrameHeaderRepr, Message, MAX_CHUNK_DATA, NO_REF};
 use std::thread::JoinHandle;
@@ -59,11 +59,18 @@ impl PortTx for DatagramTx {
         }
         Ok(())
     }
+
+    fn tx_losses(&self) -> TxLosses {
+        self.link.tx_losses()
+    }
 }
 
-pub(crate) fn start(link: Box<dyn DatagramDevice>, send_timeout: Duration, ctx: ReaderCtx) -> Result<(Box<dyn PortTx>, JoinHandle<()>), LinkError> {
+/// Starts the link's reader; frames go out in chunks of `chunk_bytes`
+/// (at most, and by default, what one datagram holds).
+pub(crate) fn start(link: Box<dyn DatagramDevice>, send_timeout: Duration, chunk_bytes: Option<usize>, ctx: ReaderCtx) -> Result<(Box<dyn PortTx>, JoinHandle<()>), LinkError> {
     let tx_link = link.try_clone()?;
-    let chunk_len = chunk_len(link.max_datagram());
+    let most = chunk_len(link.max_datagram());
+    let chunk_len = chunk_bytes.map_or(most, |c| c.clamp(1, most));
     let handle = std::thread::Builder::new()
         .name(format!("undique-link-{}", ctx.port))
         .spawn(move || read_loop(link, ctx))
@@ -74,9 +81,16 @@ pub(crate) fn start(link: Box<dyn DatagramDevice>, send_timeout: Duration, ctx: 
 fn read_loop(mut link: Box<dyn DatagramDevice>, ctx: ReaderCtx) {
     let mut decoder = Decoder::new();
     let mut buf = vec![0u8; MAX_FRAME_LEN];
+    let mut reported = decoder.stats();
     while !ctx.stopped() {
         match link.recv_datagram(&mut buf, READER_POLL) {
-            Ok(None) => {}
+            Ok(None) => {
+                // An idle poll: the good frames' count reaches the rig's stats too.
+                if decoder.stats() != reported {
+                    reported = decoder.stats();
+                    ctx.send(Input::RxStats { port: ctx.port, stats: reported, last_error: None });
+                }
+            }
             Ok(Some(n)) => {
                 let at = Instant::now();
                 match decoder.decode_datagram(&buf[..n]) {

@@ -24,7 +24,7 @@ pub mod stream;
 
 use super::{Core, FrameSource, Origin, Outputs, ServerConfig, ServerError, ServerStats};
 use crate::link::can::BusError;
-use crate::link::{LineEvent, LinkError};
+use crate::link::{LineEvent, LinkError, TxLosses};
 use crate::protocol::can::{AcquisitionState, CanRequest, Counters, Heartbeat};
 use crate::protocol::framing::{FrameError, MAX_PAYLOAD_LEN};
 use crate::protocol::message::msg_type;
@@ -142,6 +142,12 @@ pub(crate) trait PortTx: Send {
     fn heartbeat(&mut self, _heartbeat: &Heartbeat, _counters: &Counters) {}
     /// A CAN bus error seen by this link's reader (bus state for heartbeats).
     fn bus_error(&mut self, _error: BusError) {}
+    /// What the link lost after accepting it (see [`DatagramDevice::tx_losses`]).
+    ///
+    /// [`DatagramDevice::tx_losses`]: crate::link::DatagramDevice::tx_losses
+    fn tx_losses(&self) -> TxLosses {
+        TxLosses::default()
+    }
 }
 
 struct Port {
@@ -193,6 +199,8 @@ pub struct LinkStats {
     pub up: bool,
     pub rx: DecoderStats,
     pub send_errors: u64,
+    /// Sent, then lost on the way out (a USB gadget's writes after an unplug).
+    pub tx_lost: TxLosses,
     pub can_input_errors: u64,
     pub bus_errors: u64,
     pub line: LineStats,
@@ -303,6 +311,7 @@ impl Rig {
     pub fn stats(&self) -> RigStats {
         let mut device = self.core.stats;
         device.rx = sum_rx(&self.ports);
+        device.frames_lost_on_link = self.ports.iter().map(|p| p.tx.tx_losses().frames).sum();
         let links = self
             .ports
             .iter()
@@ -313,6 +322,7 @@ impl Rig {
                 up: p.up,
                 rx: p.rx,
                 send_errors: p.send_errors,
+                tx_lost: p.tx.tx_losses(),
                 can_input_errors: self.can_input_errors[i],
                 bus_errors: self.bus_errors[i],
                 line: p.line,
@@ -337,6 +347,7 @@ impl Rig {
     pub fn step(&mut self, max_wait: Duration) {
         let now = Instant::now();
         let Rig { core, ports, .. } = self;
+        core.stats.frames_lost_on_link = ports.iter().map(|p| p.tx.tx_losses().frames).sum();
         let mut out = RigOutputs { ports };
         // Send errors are counted per link and never end the rig.
         let _ = core.send_due(&mut out, now);
@@ -370,12 +381,16 @@ impl Rig {
         let Rig { core, ports, .. } = self;
         match input {
             Input::Request { port, request, at } => {
+                // Counted here, so the count is exact whenever stats are read;
+                // the reader's own reports come after the requests they count.
+                ports[port].rx.frames_ok += 1;
                 let roles = ports[port].roles;
                 let mut out = RigOutputs { ports };
                 let _ = handle_request(core, &mut out, port, roles, &request, at);
             }
             Input::RxStats { port, stats, last_error } => {
-                ports[port].rx = stats;
+                let ok = ports[port].rx.frames_ok.max(stats.frames_ok);
+                ports[port].rx = DecoderStats { frames_ok: ok, ..stats };
                 core.stats.rx = sum_rx(ports);
                 core.last_rx_error = last_error.or(core.last_rx_error);
                 let _ = core.report_rx_drops(&mut RigOutputs { ports });

@@ -43,6 +43,10 @@ pub struct LinkSpec {
     pub roles: Roles,
     /// CAN links: ids, FD.
     pub can: CanLinkConfig,
+    /// USB bulk links: pixel bytes per FrameChunk transfer (default: the
+    /// most one transfer holds, 4096). `chunk_bytes=4070` makes every full
+    /// chunk a 4096-byte transfer, 8 packets of 512 and a ZLP.
+    pub chunk_bytes: Option<usize>,
 }
 
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
@@ -116,7 +120,7 @@ impl LinkSpec {
     /// The link of `kind` with the `key=value` and CAN options of `spec`.
     fn with_options(spec: &str, kind: LinkKind, options: &str) -> Result<LinkSpec, LinkSpecError> {
         let err = |m: String| LinkSpecError { spec: spec.to_string(), message: m };
-        let mut l = LinkSpec { roles: kind.default_roles(), kind, can: CanLinkConfig::default() };
+        let mut l = LinkSpec { roles: kind.default_roles(), kind, can: CanLinkConfig::default(), chunk_bytes: None };
         for opt in options.split(',').map(str::trim).filter(|o| !o.is_empty()) {
             let (key, value) = opt.split_once('=').map_or((opt, None), |(k, v)| (k, Some(v)));
             let can_only = |l: &LinkSpec| if l.kind.is_can() { Ok(()) } else { Err(err(format!("`{key}` applies to CAN links only"))) };
@@ -134,6 +138,18 @@ impl LinkSpec {
                     can_only(&l)?;
                     l.can.plan.base = parse_number(v).ok_or_else(|| err(format!("base `{v}` is not a number")))?;
                 }
+                ("chunk_bytes", Some(v)) => {
+                    if !matches!(l.kind, LinkKind::UsbGadget(_)) {
+                        return Err(err("`chunk_bytes` applies to usb-gadget links only".into()));
+                    }
+                    let max = crate::server::rig::datagram::chunk_len(crate::link::usb::MAX_TRANSFER);
+                    l.chunk_bytes = Some(
+                        parse_number(v)
+                            .and_then(|n| usize::try_from(n).ok())
+                            .filter(|n| (1..=max).contains(n))
+                            .ok_or_else(|| err(format!("chunk_bytes `{v}` is not a number of bytes from 1 to {max}")))?,
+                    );
+                }
                 ("vid" | "pid" | "serial" | "udc", Some(v)) => {
                     let (LinkKind::UsbGadget(g) | LinkKind::UsbAcm(g)) = &mut l.kind else {
                         return Err(err(format!("`{key}` applies to USB links only")));
@@ -147,7 +163,7 @@ impl LinkSpec {
                         _ => g.udc = Some(v.into()),
                     }
                 }
-                _ => return Err(err(format!("unknown option `{opt}` (roles=..., for CAN links fd, ext, base=0x100, for USB links vid=, pid=, serial=, udc=)"))),
+                _ => return Err(err(format!("unknown option `{opt}` (roles=..., for CAN links fd, ext, base=0x100, for USB links vid=, pid=, serial=, udc=, for usb-gadget chunk_bytes=)"))),
             }
         }
         l.validate().map_err(err)?;
@@ -251,7 +267,7 @@ pub fn open(rig: &mut Rig, spec: &LinkSpec, send_timeout: Duration) -> Result<Op
             };
             let link = KernelIsoTp::open(iface, opts).map_err(|e| fail(&name, &e))?;
             let timeout = send_timeout.max(Duration::from_secs(1));
-            rig.add_port(&name, spec.roles, |ctx| super::datagram::start(Box::new(link), timeout, ctx))?;
+            rig.add_port(&name, spec.roles, |ctx| super::datagram::start(Box::new(link), timeout, None, ctx))?;
             Ok(OpenedLink { announce: Some(format!("isotp: {iface}")), name })
         }
         LinkKind::UsbGadget(g) | LinkKind::UsbAcm(g) => open_usb(rig, spec, g, send_timeout),
@@ -278,7 +294,7 @@ fn open_usb(rig: &mut Rig, spec: &LinkSpec, g: &GadgetConfig, send_timeout: Dura
         _ => {
             let name = format!("usb-gadget:{ids}");
             let (link, _) = FfsLink::open(g, false).map_err(|e| RigError::Link { name: name.clone(), message: e.to_string() })?;
-            add_usb(rig, &name, spec.roles, Box::new(link), send_timeout)?;
+            add_usb(rig, &name, spec.roles, Box::new(link), send_timeout, spec.chunk_bytes)?;
             Ok(OpenedLink { announce: Some(format!("usb-gadget: {ids}")), name })
         }
     }
@@ -312,9 +328,17 @@ impl Device for WithGadget {
     }
 }
 
-/// Adds a USB bulk link (the gadget, or the mock twin in tests) to `rig`.
-pub fn add_usb(rig: &mut Rig, name: &str, roles: Roles, link: Box<dyn crate::link::DatagramDevice>, send_timeout: Duration) -> Result<usize, RigError> {
-    rig.add_port(name, roles, |ctx| super::datagram::start(link, send_timeout, ctx))
+/// Adds a USB bulk link (the gadget, or the mock twin in tests) to `rig`,
+/// its frames in chunks of `chunk_bytes` (default: the most a transfer holds).
+pub fn add_usb(
+    rig: &mut Rig,
+    name: &str,
+    roles: Roles,
+    link: Box<dyn crate::link::DatagramDevice>,
+    send_timeout: Duration,
+    chunk_bytes: Option<usize>,
+) -> Result<usize, RigError> {
+    rig.add_port(name, roles, |ctx| super::datagram::start(link, send_timeout, chunk_bytes, ctx))
 }
 
 #[cfg(target_os = "linux")]

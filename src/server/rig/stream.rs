@@ -51,6 +51,7 @@ fn read_loop(mut link: Box<dyn Device>, ctx: ReaderCtx) {
     let mut decoder = Decoder::new();
     let mut buf = vec![0u8; 16 * 1024];
     let mut reported_drops = 0;
+    let mut reported = decoder.stats();
     while !ctx.stopped() {
         let r = link.recv(&mut buf, READER_POLL);
         // Line events (UART errors, a port gone and back) before the bytes.
@@ -94,7 +95,12 @@ fn read_loop(mut link: Box<dyn Device>, ctx: ReaderCtx) {
         let stats = decoder.stats();
         if stats.frames_dropped > reported_drops || (n > 0 && stats.seq_gaps > 0) {
             reported_drops = stats.frames_dropped;
+            reported = stats;
             ctx.send(Input::RxStats { port: ctx.port, stats, last_error });
+        } else if n == 0 && stats != reported {
+            // An idle poll: the good frames' count reaches the rig's stats too.
+            reported = stats;
+            ctx.send(Input::RxStats { port: ctx.port, stats, last_error: None });
         }
     }
 }

@@ -11,6 +11,14 @@
 //! transfer. COBS never touches the bus, so the wire is the datagram
 //! mapping, bit for bit; the cost is one copy of each frame in memory.
 //!
+//! [`RusbHost`] keeps several IN transfers queued on the endpoint at all
+//! times (libusb's asynchronous API) rather than polling with timed
+//! synchronous reads: cancelling a timed-out read races with its
+//! completion, and a transfer that completed in that window was reported
+//! as timed out and then run together with the next one (1 frame in about
+//! 500 under emulation, issue #12). A queued transfer is never cancelled
+//! while the link is up, so no completion can be lost or merged.
+//!
 //! Hot unplug: a transfer that fails with `NoDevice` makes the stream
 //! reopen the device by the same VID:PID[:SERIAL] (counted in
 //! [`UsbLinkStats`]); until then reads time out, so the client's own
@@ -19,7 +27,11 @@
 //!
 //! [`Client`]: super::Client
 
-use crate::link::usb::{needs_zlp, BulkHost, Direction, UsbError, RX_BUFFER};
+mod rusb_host;
+
+pub use rusb_host::RusbHost;
+
+use crate::link::usb::{BulkHost, Direction, UsbError, RX_BUFFER};
 use crate::protocol::cobs;
 use crate::protocol::framing::{MAX_ENCODED_LEN, MAX_FRAME_LEN};
 use std::io::{self, Read, Write};
@@ -75,6 +87,9 @@ impl std::fmt::Display for UsbTarget {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct UsbLinkStats {
     pub transfers_in: u64,
+    /// IN transfers whose length was an exact multiple of the max packet
+    /// size: the device ended each with a ZLP.
+    pub zlp_transfers_in: u64,
     pub transfers_out: u64,
     /// Times the device went away (`NoDevice`).
     pub disconnects: u64,
@@ -235,6 +250,9 @@ impl<H: BulkHost> Read for UsbStream<H> {
                 Err(e) => return Err(io::Error::other(e)),
             };
             self.stats.transfers_in += 1;
+            if n % self.host.max_packet_size().max(1) == 0 {
+                self.stats.zlp_transfers_in += 1;
+            }
             self.out.resize(cobs::max_encoded_len(n) + 1, 0);
             let m = cobs::encode(&self.transfer[..n], &mut self.out).map_err(io::Error::other)?;
             self.out.truncate(m);
@@ -244,178 +262,6 @@ impl<H: BulkHost> Read for UsbStream<H> {
         buf[..k].copy_from_slice(&self.out[self.out_pos..self.out_pos + k]);
         self.out_pos += k;
         Ok(k)
-    }
-}
-
-/// A device opened through rusb: its vendor interface claimed, the bulk
-/// endpoints found from its descriptors.
-pub struct RusbHost {
-    target: UsbTarget,
-    ctx: rusb::Context,
-    handle: Option<rusb::DeviceHandle<rusb::Context>>,
-    iface: u8,
-    ep_in: u8,
-    ep_out: u8,
-    max_packet: usize,
-    /// Bytes of an IN transfer received before a read timed out: the rest
-    /// of the transfer comes with the next read (libusb reports them, rusb
-    /// would drop them, so the read is done through its ffi).
-    partial: usize,
-    /// Discarding a transfer longer than the buffer, up to its short packet.
-    discarding: bool,
-    buf: Vec<u8>,
-}
-
-fn usb_err(e: rusb::Error) -> UsbError {
-    match e {
-        rusb::Error::Pipe => UsbError::Stall,
-        rusb::Error::NoDevice => UsbError::NoDevice,
-        e => UsbError::Other(e.to_string()),
-    }
-}
-
-impl RusbHost {
-    pub fn open(target: &UsbTarget) -> Result<RusbHost, UsbError> {
-        let ctx = rusb::Context::new().map_err(|e| UsbError::Other(format!("cannot start libusb ({e}): does this machine have USB (/dev/bus/usb)?")))?;
-        let mut h = RusbHost {
-            target: target.clone(),
-            ctx,
-            handle: None,
-            iface: 0,
-            ep_in: 0,
-            ep_out: 0,
-            max_packet: 64,
-            partial: 0,
-            discarding: false,
-            buf: vec![0; RX_BUFFER],
-        };
-        h.reopen()?;
-        Ok(h)
-    }
-
-    /// Finds the device, its vendor interface and bulk endpoints, claims it.
-    fn find(&self) -> Result<(rusb::DeviceHandle<rusb::Context>, u8, u8, u8, usize), UsbError> {
-        use rusb::UsbContext;
-        let t = &self.target;
-        let devices = self.ctx.devices().map_err(|e| UsbError::Other(format!("cannot list USB devices ({e}): does this machine have USB (/dev/bus/usb)?")))?;
-        for dev in devices.iter() {
-            let Ok(desc) = dev.device_descriptor() else { continue };
-            if desc.vendor_id() != t.vid || desc.product_id() != t.pid {
-                continue;
-            }
-            let Ok(handle) = dev.open() else { continue };
-            if let Some(want) = &t.serial {
-                if handle.read_serial_number_string_ascii(&desc).ok().as_deref() != Some(want.as_str()) {
-                    continue;
-                }
-            }
-            let config = dev.active_config_descriptor().map_err(usb_err)?;
-            for intf in config.interfaces() {
-                for alt in intf.descriptors().filter(|a| a.class_code() == 0xFF) {
-                    let bulk = |d: rusb::Direction| {
-                        alt.endpoint_descriptors().find(|e| e.transfer_type() == rusb::TransferType::Bulk && e.direction() == d)
-                    };
-                    let (Some(i), Some(o)) = (bulk(rusb::Direction::In), bulk(rusb::Direction::Out)) else { continue };
-                    let _ = handle.set_auto_detach_kernel_driver(true);
-                    handle.claim_interface(alt.interface_number()).map_err(usb_err)?;
-                    let mps = usize::from(i.max_packet_size() & 0x7FF).max(1);
-                    return Ok((handle, alt.interface_number(), i.address(), o.address(), mps));
-                }
-            }
-            return Err(UsbError::Other(format!("{t} has no vendor interface with bulk IN and OUT")));
-        }
-        Err(UsbError::NotFound(t.to_string()))
-    }
-
-    fn handle(&self) -> Result<&rusb::DeviceHandle<rusb::Context>, UsbError> {
-        self.handle.as_ref().ok_or(UsbError::NoDevice)
-    }
-}
-
-impl BulkHost for RusbHost {
-    fn write_transfer(&mut self, data: &[u8], timeout: Duration) -> Result<(), UsbError> {
-        let h = self.handle()?;
-        let n = h.write_bulk(self.ep_out, data, timeout).map_err(usb_err)?;
-        if n != data.len() {
-            return Err(UsbError::Other(format!("short write: {n} of {} bytes", data.len())));
-        }
-        if needs_zlp(data.len(), self.max_packet) {
-            h.write_bulk(self.ep_out, &[], timeout).map_err(usb_err)?;
-        }
-        Ok(())
-    }
-
-    fn read_transfer(&mut self, buf: &mut [u8], timeout: Duration) -> Result<Option<usize>, UsbError> {
-        let raw = self.handle()?.as_raw();
-        let mut got: std::os::raw::c_int = 0;
-        let room = &mut self.buf[self.partial..];
-        let ms = timeout.as_millis().clamp(1, u32::MAX as u128) as std::os::raw::c_uint;
-        // SAFETY: `raw` is a live handle owned by `self`; `room` is valid for
-        // `room.len()` bytes for the duration of this synchronous call.
-        let r = unsafe { rusb::ffi::libusb_bulk_transfer(raw, self.ep_in, room.as_mut_ptr(), room.len() as _, &mut got, ms) };
-        let got = got.max(0) as usize;
-        use rusb::ffi::constants::*;
-        match r {
-            0 => {}
-            LIBUSB_ERROR_TIMEOUT => {
-                self.partial += got;
-                return Ok(None);
-            }
-            LIBUSB_ERROR_PIPE => {
-                self.partial = 0;
-                return Err(UsbError::Stall);
-            }
-            LIBUSB_ERROR_NO_DEVICE => {
-                self.partial = 0;
-                self.handle = None;
-                return Err(UsbError::NoDevice);
-            }
-            LIBUSB_ERROR_OVERFLOW => {
-                self.partial = 0;
-                self.discarding = true;
-                return Err(UsbError::Oversize { len: RX_BUFFER + 1, max: RX_BUFFER });
-            }
-            e => {
-                self.partial = 0;
-                return Err(UsbError::Other(format!("libusb error {e}")));
-            }
-        }
-        let len = std::mem::take(&mut self.partial) + got;
-        if len == self.buf.len() {
-            // A full buffer: the transfer goes on past what the mapping allows.
-            self.discarding = true;
-            return Err(UsbError::Oversize { len, max: RX_BUFFER });
-        }
-        if std::mem::take(&mut self.discarding) {
-            return Err(UsbError::Oversize { len, max: RX_BUFFER });
-        }
-        if len > buf.len() {
-            return Err(UsbError::Oversize { len, max: buf.len() });
-        }
-        buf[..len].copy_from_slice(&self.buf[..len]);
-        Ok(Some(len))
-    }
-
-    fn clear_halt(&mut self, dir: Direction) -> Result<(), UsbError> {
-        let ep = if dir == Direction::In { self.ep_in } else { self.ep_out };
-        self.partial = 0;
-        self.handle()?.clear_halt(ep).map_err(usb_err)
-    }
-
-    fn reopen(&mut self) -> Result<(), UsbError> {
-        if let Some(h) = self.handle.take() {
-            let _ = h.release_interface(self.iface);
-        }
-        let (h, iface, ep_in, ep_out, mps) = self.find()?;
-        (self.iface, self.ep_in, self.ep_out, self.max_packet) = (iface, ep_in, ep_out, mps);
-        self.partial = 0;
-        self.discarding = false;
-        self.handle = Some(h);
-        Ok(())
-    }
-
-    fn max_packet_size(&self) -> usize {
-        self.max_packet
     }
 }
 
