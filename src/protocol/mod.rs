@@ -11,6 +11,7 @@
 pub mod can;
 pub mod cobs;
 pub mod features;
+pub mod gige;
 pub mod framing;
 pub mod message;
 
