@@ -5,6 +5,16 @@
 //! source of truth.
 //!
 //! - [`regmap`]: bootstrap registers of the standard, and where each UGCP
-//!   feature lives in the device's register space.
+//!   feature lives in the device's register space;
+//! - [`gvcp`]: control commands and acknowledges;
+//! - [`gvsp`]: stream packets (leader, payload, trailer).
 
 pub mod regmap;
+pub mod gvcp;
+pub mod gvsp;
+
+/// The GenICam XML the device serves (in device memory at
+/// [`regmap::XML_ADDRESS`]).
+pub fn device_xml() -> &'static [u8] {
+    b"<?xml version=\"1.0\"?><RegisterDescription/>"
+}

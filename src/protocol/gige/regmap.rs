@@ -60,6 +60,9 @@ pub const SCSP0: u32 = 0x0D1C;
 pub const SCC0: u32 = 0x0D20;
 pub const SCCFG0: u32 = 0x0D24;
 
+/// `TLParamsLocked`: hosts write it around acquisition; it has no effect.
+pub const TL_PARAMS_LOCKED: u32 = 0x0000_A000;
+
 /// Timestamps count nanoseconds (`timestamp_frequency_hz` of the table).
 pub const TIMESTAMP_TICK_HZ: u64 = 1_000_000_000;
 

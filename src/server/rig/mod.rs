@@ -17,6 +17,7 @@
 
 pub mod can;
 pub mod datagram;
+pub mod gige;
 #[cfg(test)]
 mod serial_tests;
 pub mod spec;

@@ -35,6 +35,8 @@ pub enum LinkKind {
     UsbGadget(GadgetConfig),
     /// A USB gadget with a CDC-ACM function, COBS UGCP on /dev/ttyGS*.
     UsbAcm(GadgetConfig),
+    /// A GigE Vision camera on UDP (GVCP on port 3956, GVSP streams).
+    Gige(super::gige::GigeConfig),
 }
 
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -59,7 +61,7 @@ pub struct LinkSpecError {
 impl LinkKind {
     fn default_roles(&self) -> Roles {
         match self {
-            LinkKind::Pty(_) | LinkKind::Serial(_) | LinkKind::UsbGadget(_) | LinkKind::UsbAcm(_) => Roles::CONTROL | Roles::FRAMES | Roles::STATUS,
+            LinkKind::Pty(_) | LinkKind::Serial(_) | LinkKind::UsbGadget(_) | LinkKind::UsbAcm(_) | LinkKind::Gige(_) => Roles::CONTROL | Roles::FRAMES | Roles::STATUS,
             LinkKind::Can { .. } | LinkKind::Slcan(_) | LinkKind::SlcanDevice => Roles::TRIGGER | Roles::STATUS | Roles::CONTROL,
             LinkKind::KernelIsoTp { .. } => Roles::CONTROL,
         }
@@ -112,7 +114,8 @@ impl LinkSpec {
             "isotp" => LinkKind::KernelIsoTp { iface: need_arg("an interface")? },
             "usb-gadget" => LinkKind::UsbGadget(GadgetConfig::default()),
             "usb-acm" => LinkKind::UsbAcm(GadgetConfig::default()),
-            other => return Err(err(format!("unknown link kind `{other}` (pty, pty@BAUD, serial, can, slcan, slcan-device, isotp, usb-gadget, usb-acm)"))),
+            "gige" => LinkKind::Gige(super::gige::parse_target(Some(arg)).map_err(err)?),
+            other => return Err(err(format!("unknown link kind `{other}` (pty, pty@BAUD, serial, can, slcan, slcan-device, isotp, usb-gadget, usb-acm, gige)"))),
         };
         LinkSpec::with_options(spec, kind, options)
     }
@@ -271,6 +274,14 @@ pub fn open(rig: &mut Rig, spec: &LinkSpec, send_timeout: Duration) -> Result<Op
             Ok(OpenedLink { announce: Some(format!("isotp: {iface}")), name })
         }
         LinkKind::UsbGadget(g) | LinkKind::UsbAcm(g) => open_usb(rig, spec, g, send_timeout),
+        LinkKind::Gige(g) => {
+            let name = format!("gige:{}:{}", g.ip, g.port);
+            let s = &rig.cfg.server;
+            let identity = super::gige::GigeIdentity { vendor: s.vendor.clone(), model: s.model.clone(), version: s.firmware.clone(), serial: s.serial.clone() };
+            let xml = crate::protocol::gige::device_xml();
+            rig.add_port(&name, spec.roles, |ctx| super::gige::start(g, identity, xml, ctx))?;
+            Ok(OpenedLink { announce: Some(format!("gige: {}:{} (GVCP; arv-tool-0.8 -a {} features)", g.ip, g.port, g.ip)), name })
+        }
     }
 }
 
