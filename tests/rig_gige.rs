@@ -10,7 +10,7 @@ use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use undique::protocol::gige::gvcp::{self, command, Ack};
 use undique::protocol::gige::{gvsp, regmap};
 use undique::protocol::table;
@@ -30,11 +30,15 @@ struct Device {
 
 impl Device {
     fn start() -> Device {
+        Device::start_with("")
+    }
+
+    fn start_with(options: &str) -> Device {
         // A free port (GVCP's 3956 may be taken by another test or a camera).
         let port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
         let sources: Vec<Box<dyn FrameSource>> = vec![Box::new(TestPattern::new(W, H))];
         let mut rig = Rig::new(sources, RigConfig { server: ServerConfig::default(), heartbeat: Duration::from_millis(100) }).unwrap();
-        let s = LinkSpec::parse(&format!("gige:127.0.0.1:{port}")).unwrap();
+        let s = LinkSpec::parse(&format!("gige:127.0.0.1:{port}{options}")).unwrap();
         let opened = spec::open(&mut rig, &s, Duration::from_millis(100)).unwrap();
         assert!(opened.announce.unwrap().contains(&port.to_string()));
         let stop = Arc::new(AtomicBool::new(false));
@@ -226,16 +230,97 @@ fn control_privilege_feature_registers_and_refusals() {
     assert_eq!(rx.frames_dropped, 3, "{rx:?}");
 }
 
-#[test]
-fn frames_stream_as_gvsp_blocks_equal_to_the_source() {
-    let dev = Device::start();
-    let mut h = Host::new(dev.gvcp);
-    let stream = UdpSocket::bind("127.0.0.1:0").unwrap();
-    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+/// What a host put together of one block.
+struct Block {
+    block: u16,
+    info: gvsp::ImageInfo,
+    image: Vec<u8>,
+    /// Payload packets that came the first time; resends it asked for.
+    first_time: usize,
+    resent: usize,
+    out_of_order: usize,
+}
+
+/// Receives one block as a GigE Vision host does: packets placed by id
+/// whatever their order, then a PACKETRESEND for what is missing after
+/// the trailer (`resend` false: missing packets fail the test).
+fn receive_block(h: &mut Host, stream: &UdpSocket, packet_size: usize, len: usize, resend: bool) -> Block {
+    let per = packet_size - gvsp::PACKET_OVERHEAD;
+    let n = len.div_ceil(per);
+    let mut buf = [0u8; 9000];
+    let mut got = vec![false; n + 2];
+    let mut image = vec![0u8; len];
+    let (mut block, mut info) = (None, None);
+    let (mut first_time, mut out_of_order, mut last_id) = (0, 0, 0);
+    let place = |q: &gvsp::Packet<'_>, got: &mut Vec<bool>, image: &mut Vec<u8>| {
+        let id = q.packet_id as usize;
+        if q.format == gvsp::format::PAYLOAD {
+            assert!((1..=n).contains(&id), "payload packet id {id} of {n}");
+            let start = (id - 1) * per;
+            if id < n {
+                assert_eq!(q.body.len(), per, "every payload packet but the last is packet size − 36");
+            }
+            image[start..start + q.body.len()].copy_from_slice(q.body);
+        }
+        got[id] = true;
+    };
+    loop {
+        let k = stream.recv(&mut buf).expect("a GVSP packet");
+        let q = gvsp::Packet::parse(&buf[..k]).unwrap();
+        if q.format == gvsp::format::LEADER {
+            block = Some(q.block);
+            info = q.leader();
+        }
+        let Some(b) = block else { continue }; // the tail of a block begun before
+        assert_eq!(q.block, b);
+        if (q.packet_id as usize) < last_id {
+            out_of_order += 1;
+        }
+        last_id = q.packet_id as usize;
+        if q.format == gvsp::format::PAYLOAD {
+            first_time += 1;
+        }
+        let trailer = q.format == gvsp::format::TRAILER;
+        place(&q, &mut got, &mut image);
+        if trailer {
+            break;
+        }
+    }
+    let block = block.unwrap();
+    let missing: Vec<usize> = (1..=n).filter(|&i| !got[i]).collect();
+    let mut resent = 0;
+    if !missing.is_empty() {
+        assert!(resend, "block {block}: packets {missing:?} missing");
+        for &i in &missing {
+            let mut p = [0u8; 12];
+            p[2..4].copy_from_slice(&block.to_be_bytes());
+            p[4..8].copy_from_slice(&(i as u32).to_be_bytes());
+            p[8..12].copy_from_slice(&(i as u32).to_be_bytes());
+            let mut b = [0u8; 32];
+            let k = gvcp::emit_command(&mut b, 0, command::PACKETRESEND, 0xFFFF, &p);
+            h.sock.send_to(&b[..k], h.dev).unwrap();
+        }
+        // Other blocks keep coming meanwhile: a bound, not a timing check.
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        while missing.iter().any(|&i| !got[i]) {
+            assert!(std::time::Instant::now() < deadline, "block {block}: packets {missing:?} never resent");
+            let k = stream.recv(&mut buf).expect("a resent packet");
+            let q = gvsp::Packet::parse(&buf[..k]).unwrap();
+            if q.block != block {
+                continue; // the next block began meanwhile: not asked for here
+            }
+            place(&q, &mut got, &mut image);
+            resent += 1;
+        }
+    }
+    Block { block, info: info.unwrap(), image, first_time, resent, out_of_order }
+}
+
+/// Sets up the stream channel and free-running acquisition; the expected image.
+fn stream_setup(h: &mut Host, stream: &UdpSocket, packet_size: u32) -> Vec<u8> {
     assert_eq!(h.write_reg(regmap::CCP, 2), 0);
     assert_eq!(h.write_reg(regmap::SCDA0, u32::from(Ipv4Addr::LOCALHOST)), 0);
     assert_eq!(h.write_reg(regmap::SCP0, u32::from(stream.local_addr().unwrap().port())), 0);
-    let packet_size = 1000u32;
     assert_eq!(h.write_reg(regmap::SCPS0, packet_size), 0);
     assert_eq!(h.read_reg(regmap::SCPS0).unwrap(), packet_size);
     let gate = GateSpec {
@@ -247,45 +332,49 @@ fn frames_stream_as_gvsp_blocks_equal_to_the_source() {
     let mut expected = vec![0u8; W * H * 2];
     TestPattern::new(W, H).render_frame(&gate, &Default::default(), 0, PixelFormat::Mono16, &mut expected).unwrap();
     assert_eq!(h.set_enum("TriggerMode", "Off"), 0);
-    assert_eq!(h.set_f64("AcquisitionFrameRate", 50.0), 0);
+    assert_eq!(h.set_f64("AcquisitionFrameRate", 20.0), 0);
     assert_eq!(h.execute("AcquisitionStart"), 0);
-    let per = packet_size as usize - gvsp::PACKET_OVERHEAD;
-    let mut buf = [0u8; 9000];
-    let mut blocks = 0;
-    let mut last_block = None;
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while blocks < 5 {
-        assert!(Instant::now() < deadline);
-        // Leader
-        let n = stream.recv(&mut buf).unwrap();
-        let p = gvsp::Packet::parse(&buf[..n]).unwrap();
-        assert_eq!((p.format, p.packet_id), (gvsp::format::LEADER, 0), "a block starts with its leader");
-        let info = p.leader().unwrap();
-        assert_eq!((info.width, info.height, info.pixel_format), (W as u32, H as u32, 0x0110_0007));
-        let block = p.block;
-        if let Some(l) = last_block {
-            assert_eq!(block, l + 1, "block ids count up");
+    expected
+}
+
+#[test]
+fn frames_stream_as_gvsp_blocks_equal_to_the_source() {
+    let dev = Device::start();
+    let mut h = Host::new(dev.gvcp);
+    let stream = UdpSocket::bind("127.0.0.1:0").unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    let expected = stream_setup(&mut h, &stream, 1000);
+    let mut last = None;
+    for _ in 0..5 {
+        let b = receive_block(&mut h, &stream, 1000, expected.len(), false);
+        assert_eq!((b.info.width, b.info.height, b.info.pixel_format), (W as u32, H as u32, 0x0110_0007));
+        if let Some(l) = last {
+            assert_eq!(b.block, l + 1, "block ids count up");
         }
-        last_block = Some(block);
-        let mut image = Vec::new();
-        let mut id = 1;
-        loop {
-            let n = stream.recv(&mut buf).unwrap();
-            let q = gvsp::Packet::parse(&buf[..n]).unwrap();
-            assert_eq!((q.block, q.packet_id), (block, id));
-            if q.format == gvsp::format::TRAILER {
-                break;
-            }
-            assert_eq!(q.format, gvsp::format::PAYLOAD);
-            image.extend_from_slice(q.body);
-            if image.len() < expected.len() {
-                assert_eq!(q.body.len(), per, "every payload packet but the last is packet size − 36");
-            }
-            id += 1;
-        }
-        assert!(image == expected, "block {block} differs from the source");
-        blocks += 1;
+        last = Some(b.block);
+        assert_eq!((b.resent, b.out_of_order), (0, 0));
+        assert!(b.image == expected, "block {} differs from the source", b.block);
     }
     assert_eq!(h.execute("AcquisitionStop"), 0);
+    dev.finish();
+}
+
+#[test]
+fn lost_and_reordered_packets_are_recovered_by_resend() {
+    // 10 % of the payload packets dropped on their first sending, 10 % swapped.
+    let dev = Device::start_with(",gvsp_loss=100,gvsp_reorder");
+    let mut h = Host::new(dev.gvcp);
+    let stream = UdpSocket::bind("127.0.0.1:0").unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    let expected = stream_setup(&mut h, &stream, 576);
+    let (mut resent, mut reordered, mut first) = (0, 0, 0);
+    for _ in 0..8 {
+        let b = receive_block(&mut h, &stream, 576, expected.len(), true);
+        assert!(b.image == expected, "block {} differs from the source after resends", b.block);
+        (resent, reordered, first) = (resent + b.resent, reordered + b.out_of_order, first + b.first_time);
+    }
+    assert_eq!(h.execute("AcquisitionStop"), 0);
+    println!("8 blocks of {} payload packets: {first} arrived the first time, {resent} resent, {reordered} out of order", expected.len().div_ceil(540));
+    assert!(resent > 0 && reordered > 0, "the faults did not happen");
     dev.finish();
 }

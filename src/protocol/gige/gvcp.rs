@@ -138,6 +138,12 @@ impl<'a> Command<'a> {
                 }
                 Request::WriteMem { address: be32(&p[0..4]), data: &p[4..] }
             }
+            command::PACKETRESEND => {
+                if p.len() < 12 {
+                    return Err(bad("PACKETRESEND takes a stream channel, a block id and a packet range"));
+                }
+                Request::PacketResend { block: be16(&p[2..4]), first: be32(&p[4..8]) & 0x00FF_FFFF, last: be32(&p[8..12]) & 0x00FF_FFFF }
+            }
             other => Request::Other(other),
         })
     }
@@ -153,6 +159,8 @@ pub enum Request<'a> {
     WriteReg { pairs: &'a [u8] },
     ReadMem { address: u32, count: usize },
     WriteMem { address: u32, data: &'a [u8] },
+    /// Send packets `first..=last` of a block again (no acknowledge).
+    PacketResend { block: u16, first: u32, last: u32 },
     /// A command this device does not implement (answered NotImplemented).
     Other(u16),
 }

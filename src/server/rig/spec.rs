@@ -141,6 +141,20 @@ impl LinkSpec {
                     can_only(&l)?;
                     l.can.plan.base = parse_number(v).ok_or_else(|| err(format!("base `{v}` is not a number")))?;
                 }
+                ("gvsp_loss", Some(_)) | ("gvsp_reorder", None) if !matches!(l.kind, LinkKind::Gige(_)) => {
+                    return Err(err(format!("`{key}` applies to gige links only")));
+                }
+                ("gvsp_loss", Some(v)) => {
+                    let LinkKind::Gige(g) = &mut l.kind else { unreachable!("checked above") };
+                    g.faults.loss_per_mille = parse_number(v)
+                        .and_then(|n| u32::try_from(n).ok())
+                        .filter(|n| *n <= 1000)
+                        .ok_or_else(|| err(format!("gvsp_loss `{v}` is not a number of packets per thousand (0 to 1000)")))?;
+                }
+                ("gvsp_reorder", None) => {
+                    let LinkKind::Gige(g) = &mut l.kind else { unreachable!("checked above") };
+                    g.faults.reorder = true;
+                }
                 ("chunk_bytes", Some(v)) => {
                     if !matches!(l.kind, LinkKind::UsbGadget(_)) {
                         return Err(err("`chunk_bytes` applies to usb-gadget links only".into()));
@@ -166,7 +180,7 @@ impl LinkSpec {
                         _ => g.udc = Some(v.into()),
                     }
                 }
-                _ => return Err(err(format!("unknown option `{opt}` (roles=..., for CAN links fd, ext, base=0x100, for USB links vid=, pid=, serial=, udc=, for usb-gadget chunk_bytes=)"))),
+                _ => return Err(err(format!("unknown option `{opt}` (roles=..., for CAN links fd, ext, base=0x100, for USB links vid=, pid=, serial=, udc=, for usb-gadget chunk_bytes=, for gige gvsp_loss=, gvsp_reorder)"))),
             }
         }
         l.validate().map_err(err)?;
@@ -198,7 +212,7 @@ fn example(kind: &str) -> &'static str {
 fn split_options(rest: &str) -> (&str, &str) {
     let items: Vec<&str> = rest.split(',').collect();
     let mut cut = items.len();
-    while cut > 1 && (items[cut - 1].contains('=') || matches!(items[cut - 1], "fd" | "ext")) {
+    while cut > 1 && (items[cut - 1].contains('=') || matches!(items[cut - 1], "fd" | "ext" | "gvsp_reorder")) {
         cut -= 1;
     }
     let arg_len = items[..cut].iter().map(|s| s.len()).sum::<usize>() + cut - 1;
