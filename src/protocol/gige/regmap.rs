@@ -63,6 +63,16 @@ pub const SCCFG0: u32 = 0x0D24;
 /// Timestamps count nanoseconds (`timestamp_frequency_hz` of the table).
 pub const TIMESTAMP_TICK_HZ: u64 = 1_000_000_000;
 
+// --- Manufacturer-specific registers ----------------------------------------
+
+/// `TLParamsLocked` of the GenICam XML (u32, 0 or 1): hosts set it while
+/// they stream so that the device can refuse changes to what the stream
+/// depends on (size, pixel format, packet size). It is not a UGCP feature,
+/// so it gets the first address of the manufacturer-specific space (the
+/// standard keeps 0x0000..0xA000 for itself), below the feature blocks.
+pub const TL_PARAMS_LOCKED: u32 = 0x0000_A000;
+const _: () = assert!(TL_PARAMS_LOCKED >= 0xA000 && TL_PARAMS_LOCKED + 4 <= FEATURE_BASE);
+
 // --- Features -------------------------------------------------------------
 
 /// Start of the feature blocks (manufacturer-specific space).
@@ -119,5 +129,10 @@ mod tests {
         assert_eq!(feature_at(feature_address(0x0142) + 4), Some((0x0142, 4)));
         assert_eq!(feature_at(0x0D04), None);
         assert_eq!(xml_url(0x1234), "Local:Undique-UQ1.xml;2000000;1234");
+    }
+
+    #[test]
+    fn tl_params_locked_is_past_the_bootstrap_space_and_before_the_features() {
+        assert_eq!(feature_at(TL_PARAMS_LOCKED), None);
     }
 }
