@@ -6,5 +6,7 @@
 //!
 //! - [`regmap`]: bootstrap registers of the standard, and where each UGCP
 //!   feature lives in the device's register space.
+//! - [`genicam`]: the GenICam XML of the device, generated from the table.
 
+pub mod genicam;
 pub mod regmap;
