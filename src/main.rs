@@ -50,6 +50,10 @@ enum Command {
     /// from a CAN trigger's arrival to the last byte on the pty, and the CAN
     /// frames per second the bus sustains.
     BenchLink(cli::serve::BenchLinkArgs),
+    /// Print the GenICam XML of the GigE Vision device, generated from
+    /// protocols/features.toml (what hosts read at the first URL register).
+    #[command(hide = true)]
+    GenicamXml,
 }
 
 #[derive(Args, Debug)]
@@ -168,6 +172,25 @@ impl CliError {
     }
 }
 
+fn print_genicam_xml() -> ExitCode {
+    use std::io::Write as _;
+    let xml = match undique::protocol::gige::genicam::genicam_xml() {
+        Ok(xml) => xml,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    // write_all rather than print!, which panics on a closed pipe.
+    match std::io::stdout().lock().write_all(xml.as_bytes()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
@@ -178,6 +201,7 @@ fn main() -> ExitCode {
         Command::Multiscatter(args) => return cli::multiscatter::run(args),
         Command::Serve(args) => return cli::serve::run_serve(args),
         Command::BenchLink(args) => return cli::serve::run_bench_link(args),
+        Command::GenicamXml => return print_genicam_xml(),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
