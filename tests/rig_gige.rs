@@ -181,7 +181,7 @@ fn discovery_bootstrap_and_the_xml_in_memory() {
         xml.extend(h.read_mem(addr + xml.len() as u32, n).unwrap());
     }
     xml.truncate(len);
-    assert_eq!(xml, undique::protocol::gige::device_xml());
+    assert_eq!(xml, undique::protocol::gige::device_xml().unwrap());
     dev.finish();
 }
 

@@ -6,15 +6,17 @@
 //!
 //! - [`regmap`]: bootstrap registers of the standard, and where each UGCP
 //!   feature lives in the device's register space;
+//! - [`genicam`]: the GenICam XML of the device, generated from the table;
 //! - [`gvcp`]: control commands and acknowledges;
 //! - [`gvsp`]: stream packets (leader, payload, trailer).
 
-pub mod regmap;
+pub mod genicam;
 pub mod gvcp;
 pub mod gvsp;
+pub mod regmap;
 
 /// The GenICam XML the device serves (in device memory at
-/// [`regmap::XML_ADDRESS`]).
-pub fn device_xml() -> &'static [u8] {
-    b"<?xml version=\"1.0\"?><RegisterDescription/>"
+/// [`regmap::XML_ADDRESS`]), generated from the feature table once.
+pub fn device_xml() -> Result<&'static [u8], genicam::GenicamError> {
+    genicam::genicam_xml().map(str::as_bytes)
 }

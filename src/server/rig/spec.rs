@@ -292,7 +292,7 @@ pub fn open(rig: &mut Rig, spec: &LinkSpec, send_timeout: Duration) -> Result<Op
             let name = format!("gige:{}:{}", g.ip, g.port);
             let s = &rig.cfg.server;
             let identity = super::gige::GigeIdentity { vendor: s.vendor.clone(), model: s.model.clone(), version: s.firmware.clone(), serial: s.serial.clone() };
-            let xml = crate::protocol::gige::device_xml();
+            let xml = crate::protocol::gige::device_xml().map_err(|e| RigError::Link { name: name.clone(), message: format!("the GenICam XML: {e}") })?;
             rig.add_port(&name, spec.roles, |ctx| super::gige::start(g, identity, xml, ctx))?;
             Ok(OpenedLink { announce: Some(format!("gige: {}:{} (GVCP; arv-tool-0.8 -a {} features)", g.ip, g.port, g.ip)), name })
         }
