@@ -27,7 +27,7 @@ pub struct ServeArgs {
 
     /// A link, repeatable: `pty`, `loopback` (a built-in demo client),
     /// `can:IFACE[,fd][,ext][,base=0x100]`, `slcan:PORT@BAUD`, `slcan-device`,
-    /// `isotp:IFACE`, `serial:PORT@BAUD[,8N1][,rtscts]`, each with optional
+    /// `isotp:IFACE`, `serial:PORT@BAUD[,8N1][,rtscts]`, `pty@BAUD`, `usb-gadget`, `usb-acm`, `gige[:IP[:PORT]]` (GigE Vision, 127.0.0.1:3956 by default), each with optional
     /// `,roles=control+trigger+frames+status` (docs/rig.md).
     #[arg(long, value_name = "SPEC")]
     link: Vec<String>,

@@ -122,9 +122,20 @@ pub(super) struct Shared {
     stream: UdpSocket,
     blocks: Mutex<blocks::BlockRing>,
     faults: GvspFaults,
+    /// Of the interface that has `ip` (255.0.0.0 for loopback).
+    netmask: Ipv4Addr,
 }
 
 impl Shared {
+    /// Whether `host` is on this device's network: a broadcast discovery
+    /// from elsewhere (another interface of the same machine) gets no
+    /// answer, or the host would stream through that interface.
+    fn on_our_network(&self, host: SocketAddr) -> bool {
+        let SocketAddr::V4(h) = host else { return false };
+        let m = u32::from(self.netmask);
+        u32::from(*h.ip()) & m == u32::from(self.ip) & m
+    }
+
     fn lock(&self) -> std::sync::MutexGuard<'_, State> {
         self.state.lock().unwrap_or_else(|e| e.into_inner())
     }
@@ -148,6 +159,7 @@ pub(crate) fn start(cfg: &GigeConfig, identity: GigeIdentity, xml: &'static [u8]
     let stream_source_port = stream.local_addr().map_err(LinkError::Io)?.port();
     let ip = cfg.ip;
     let o = ip.octets();
+    let netmask = netmask_of(ip);
     let shared = Arc::new(Shared {
         state: Mutex::new(State {
             controller: None,
@@ -173,14 +185,46 @@ pub(crate) fn start(cfg: &GigeConfig, identity: GigeIdentity, xml: &'static [u8]
         stream,
         blocks: Mutex::new(blocks::BlockRing::new()),
         faults: cfg.faults,
+        netmask,
     });
+    // Hosts discover by broadcasting to 255.255.255.255:3956 (Aravis does,
+    // from every interface). Answers go out from the GVCP socket, whose
+    // address a host elsewhere cannot be answered from when it is a
+    // loopback one. Without the broadcast socket (the port's broadcast
+    // address taken without SO_REUSEADDR) unicast discovery still works.
+    let broadcast = bind_broadcast(cfg.port).ok();
     let reader_shared = shared.clone();
     let handle = std::thread::Builder::new()
         .name(format!("undique-gige-{}", ctx.port))
-        .spawn(move || reader::read_loop(gvcp, reader_shared, ctx))
+        .spawn(move || reader::read_loop(gvcp, broadcast, reader_shared, ctx))
         .map_err(LinkError::Io)?;
     let tx = tx::GigeTx::new(shared);
     Ok((Box::new(tx), handle))
+}
+
+/// The netmask of the interface that has `ip`.
+fn netmask_of(ip: Ipv4Addr) -> Ipv4Addr {
+    if ip.is_loopback() {
+        return Ipv4Addr::new(255, 0, 0, 0);
+    }
+    let found = nix::ifaddrs::getifaddrs().ok().and_then(|mut addrs| {
+        addrs.find_map(|a| {
+            let addr = a.address?.as_sockaddr_in()?.ip();
+            (addr == ip).then(|| a.netmask.and_then(|m| m.as_sockaddr_in().map(|m| m.ip())))?
+        })
+    });
+    found.unwrap_or(Ipv4Addr::new(255, 255, 255, 0))
+}
+
+/// A non-blocking socket on 255.255.255.255:`port`, shared with other
+/// devices on this machine (SO_REUSEADDR).
+fn bind_broadcast(port: u16) -> std::io::Result<UdpSocket> {
+    use nix::sys::socket::{bind, setsockopt, socket, sockopt, AddressFamily, SockFlag, SockType, SockaddrIn};
+    use std::os::fd::AsRawFd;
+    let fd = socket(AddressFamily::Inet, SockType::Datagram, SockFlag::SOCK_CLOEXEC | SockFlag::SOCK_NONBLOCK, None)?;
+    setsockopt(&fd, sockopt::ReuseAddr, &true)?;
+    bind(fd.as_raw_fd(), &SockaddrIn::new(255, 255, 255, 255, port))?;
+    Ok(UdpSocket::from(fd))
 }
 
 /// `gige`, `gige:IP` or `gige:IP:PORT`.

@@ -5,12 +5,22 @@ use super::registers::{discovery_ack, read_local, read_memory, write_local};
 use super::*;
 
 
-pub(super) fn read_loop(sock: UdpSocket, shared: Arc<Shared>, ctx: ReaderCtx) {
+pub(super) fn read_loop(sock: UdpSocket, broadcast: Option<UdpSocket>, shared: Arc<Shared>, ctx: ReaderCtx) {
     let mut buf = [0u8; 1500];
     let mut out = [0u8; gvcp::MAX_PACKET];
     let mut reported = DecoderStats::default();
     while !ctx.stopped() {
         expire_heartbeat(&shared);
+        // Broadcast discoveries (only those: nothing else is broadcast).
+        while let Some(Ok((n, host))) = broadcast.as_ref().map(|b| b.recv_from(&mut buf)) {
+            let is_discovery = Command::parse(&buf[..n]).is_ok_and(|c| c.command == command::DISCOVERY);
+            if is_discovery && shared.on_our_network(host) {
+                if let Some(len) = handle_command(&shared, &buf[..n], host, &mut out, &ctx) {
+                    // A host this address cannot reach gets no answer.
+                    let _ = sock.send_to(&out[..len], host);
+                }
+            }
+        }
         let (n, host) = match sock.recv_from(&mut buf) {
             Ok(r) => r,
             Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut | std::io::ErrorKind::Interrupted) => {

@@ -108,7 +108,7 @@ pub(super) fn read_local(shared: &Shared, a: u32) -> Option<u32> {
         IP_CONFIG_SUPPORTED => 0x0000_0005,
         IP_CONFIG_CURRENT => 0x0000_0005,
         CURRENT_IP => ip,
-        SUBNET_MASK => 0xFF00_0000,
+        SUBNET_MASK => u32::from(shared.netmask),
         DEFAULT_GATEWAY => 0,
         NETWORK_INTERFACES => 1,
         MESSAGE_CHANNELS => 0,
