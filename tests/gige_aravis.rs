@@ -1,0 +1,132 @@
+//! The GigE Vision link against a host nobody on this project wrote:
+//! Aravis 0.8 (Debian's `aravis-tools-cli`, `gir1.2-aravis-0.8`). On
+//! 127.0.0.1:3956, with the embedded default scene (noise off):
+//! `arv-tool-0.8` discovers the emulator, reads and writes features;
+//! `arv-camera-test-0.8` streams free-running and software-triggered
+//! frames with no missing packet, through a plain UDP socket and (as root)
+//! Aravis's packet socket; `tests/gige/aravis_frames.py`, on the GObject
+//! bindings, receives frames bit-identical to `Sensor::render_frame` for
+//! the gate it set.
+//!
+//! Skipped, saying why, where Aravis is missing or port 3956 is taken,
+//! unless `UNDIQUE_REQUIRE_ARAVIS=1` (what `.ci/run` sets after
+//! installing Aravis). One test, because GVCP's port is one.
+
+mod vm_common;
+
+use std::net::UdpSocket;
+use std::path::Path;
+use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use undique::sensor::GateSpec;
+use vm_common::{build_rig, repo};
+
+const PYTHON: &str = "/usr/bin/python3";
+
+fn skip(why: &str) -> bool {
+    if std::env::var("UNDIQUE_REQUIRE_ARAVIS").as_deref() == Ok("1") {
+        panic!("UNDIQUE_REQUIRE_ARAVIS=1 but {why}");
+    }
+    eprintln!("skipped: {why} (apt install aravis-tools-cli gir1.2-aravis-0.8 python3-gi)");
+    true
+}
+
+fn run(cmd: &str, args: &[&str]) -> String {
+    let o = Command::new(cmd).args(args).output().unwrap_or_else(|e| panic!("{cmd}: {e}"));
+    let out = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    println!("$ {cmd} {}\n{out}", args.join(" "));
+    assert!(o.status.success(), "{cmd} {args:?} failed");
+    out
+}
+
+/// `name = value` of arv-camera-test's statistics.
+fn stat(out: &str, name: &str) -> u64 {
+    out.lines()
+        .find_map(|l| l.trim_start().strip_prefix(name).and_then(|r| r.trim_start().strip_prefix('=')))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no `{name}` in:\n{out}"))
+}
+
+#[test]
+fn aravis_discovers_configures_and_streams_the_emulator() {
+    if !Path::new("/usr/bin/arv-tool-0.8").exists() || !Path::new("/usr/bin/arv-camera-test-0.8").exists() {
+        skip("arv-tool-0.8 / arv-camera-test-0.8 are not installed");
+        return;
+    }
+    let gi = Command::new(PYTHON).args(["-c", "import gi; gi.require_version('Aravis', '0.8'); from gi.repository import Aravis"]).output();
+    if !gi.is_ok_and(|o| o.status.success()) {
+        skip("/usr/bin/python3 cannot import Aravis through gi");
+        return;
+    }
+    if UdpSocket::bind("127.0.0.1:3956").is_err() {
+        skip("UDP 127.0.0.1:3956 is taken (another camera or emulator)");
+        return;
+    }
+    let (mut rig, mut reference, announced) = build_rig(64, &["gige:127.0.0.1"], Duration::from_millis(500));
+    println!("rig: {announced:?}");
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let device = std::thread::spawn(move || {
+        rig.run(&flag).unwrap();
+        rig.stats()
+    });
+
+    // Discovery (Aravis broadcasts from every interface) and features.
+    let list = run("arv-tool-0.8", &[]);
+    assert!(list.contains("UQ-0001 (127.0.0.1)"), "not discovered:\n{list}");
+    let features = run("arv-tool-0.8", &["-a", "127.0.0.1", "features"]);
+    for f in ["UndGateDelay", "TriggerSoftware", "PixelFormat", "GevSCPSPacketSize", "UndAnalyzerPolarizerAngle"] {
+        assert!(features.contains(&format!("'{f}'")), "{f} not listed");
+    }
+    run("arv-tool-0.8", &["-a", "127.0.0.1", "control", "UndGateDelay=12000", "UndGateWidth=3000", "ExposureTime=10", "PixelFormat=Mono16"]);
+    let values = run("arv-tool-0.8", &["-a", "127.0.0.1", "control", "UndGateDelay", "UndGateWidth", "ExposureTime", "PixelFormat", "Width"]);
+    for want in ["UndGateDelay = 12000", "UndGateWidth = 3000", "ExposureTime = 10", "PixelFormat = Mono16", "Width = 64"] {
+        assert!(values.contains(want), "`{want}` not read back");
+    }
+
+    // Streaming: free-running and software-triggered, plain UDP socket (any user).
+    for (what, args) in [
+        ("free-running at 50 Hz", vec!["-a", "--no-packet-socket", "--duration=2", "-f", "50"]),
+        ("software trigger at 20 Hz", vec!["-a", "--no-packet-socket", "--duration=2", "-o", "20"]),
+    ] {
+        let out = run("arv-camera-test-0.8", &args);
+        let (done, missing, failures) = (stat(&out, "n_completed_buffers"), stat(&out, "n_missing_packets"), stat(&out, "n_failures"));
+        println!("ARAVIS {what}: {done} frames, {missing} missing packets, {failures} failures");
+        assert!(done >= 10, "{what}: {done} frames");
+        assert_eq!((missing, failures), (0, 0), "{what}");
+    }
+    // Aravis's packet socket needs root (CAP_NET_RAW).
+    let root = run("id", &["-u"]).trim() == "0";
+    if root {
+        let out = run("arv-camera-test-0.8", &["--duration=2", "-f", "50"]);
+        assert!(stat(&out, "n_completed_buffers") >= 10);
+        assert_eq!(stat(&out, "n_missing_packets"), 0);
+    } else {
+        println!("not root: Aravis's packet socket not tried");
+    }
+
+    // Frames through the GObject bindings, bit-identical to the sensor's.
+    let dir = std::env::temp_dir().join(format!("undique-aravis-{}", std::process::id()));
+    let (delay, width) = (12_000u64, 3_000u64);
+    let script = repo().join("tests/gige/aravis_frames.py");
+    let out = run(PYTHON, &[&script.to_string_lossy(), "--delay-ps", &delay.to_string(), "--width-ps", &width.to_string(), "--frames", "3", "--no-packet-socket", "--out", &dir.to_string_lossy()]);
+    let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(summary["ok"], true);
+    assert_eq!(summary["gate"], serde_json::json!([delay, width, 0, 0]));
+    let gate = GateSpec { delay_ps: delay, width_ps: width, rise_ps: 0, fall_ps: 0 };
+    for (i, f) in summary["frames"].as_array().unwrap().iter().enumerate() {
+        let data = std::fs::read(dir.join(format!("{i}.bin"))).unwrap();
+        // GVSP block ids are UGCP frame ids + 1 (0 is reserved).
+        let frame_id = f["frame_id"].as_u64().unwrap() - 1;
+        assert!(data == reference.render(&gate, frame_id), "Aravis's frame {frame_id} differs from Sensor::render_frame");
+        assert!(data.iter().any(|&b| b != 0), "an empty frame");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+
+    stop.store(true, Ordering::Relaxed);
+    let stats = device.join().unwrap();
+    println!("rig: {:?}", stats.device);
+    assert_eq!(stats.device.frames_dropped, 0, "{stats:#?}");
+}
