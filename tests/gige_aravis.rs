@@ -4,7 +4,8 @@
 //! `arv-tool-0.8` discovers the emulator, reads and writes features;
 //! `arv-camera-test-0.8` streams free-running and software-triggered
 //! frames with no missing packet, through a plain UDP socket and (as root)
-//! Aravis's packet socket; `tests/gige/aravis_frames.py`, on the GObject
+//! Aravis's packet socket; `arv-test-0.8`, Aravis's conformance suite,
+//! passes all but the Gain check (the device has no Gain yet); `tests/gige/aravis_frames.py`, on the GObject
 //! bindings, receives frames bit-identical to `Sensor::render_frame` for
 //! the gate it set.
 //!
@@ -106,6 +107,25 @@ fn aravis_discovers_configures_and_streams_the_emulator() {
     } else {
         println!("not root: Aravis's packet socket not tried");
     }
+
+    // Aravis's conformance suite, with our model's section (tests/gige/arv-test.cfg).
+    let cfg = repo().join("tests/gige/arv-test.cfg");
+    let o = Command::new("arv-test-0.8").arg("-c").arg(&cfg).output().unwrap();
+    let report = String::from_utf8_lossy(&o.stdout).into_owned();
+    println!("$ arv-test-0.8 -c {}\n{report}", cfg.display());
+    let results: Vec<(&str, &str)> = report
+        .lines()
+        .filter_map(|l| {
+            let mut w = l.split_whitespace();
+            let (name, status) = (w.next()?, w.next()?);
+            (name.contains(':') && matches!(status, "SUCCESS" | "FAILURE" | "IGNORED")).then_some((name, status))
+        })
+        .collect();
+    assert!(results.len() >= 15, "arv-test ran {} checks:\n{report}", results.len());
+    // The one that does not apply yet: the device has no Gain (issue #15 adds it).
+    let failed: Vec<&str> = results.iter().filter(|(_, s)| *s == "FAILURE").map(|(n, _)| *n).collect();
+    assert!(failed.iter().all(|n| *n == "Properties:GainAvailable"), "arv-test failures: {failed:?}");
+    println!("ARAVIS arv-test: {} checks, failed {failed:?}", results.len());
 
     // Frames through the GObject bindings, bit-identical to the sensor's.
     let dir = std::env::temp_dir().join(format!("undique-aravis-{}", std::process::id()));

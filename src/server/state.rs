@@ -26,7 +26,7 @@ macro_rules! keys {
 
 keys!(
     DeviceVendorName, DeviceModelName, DeviceSerialNumber, DeviceFirmwareVersion, DeviceTemperature,
-    Width, Height, PixelFormat, PayloadSize,
+    Width, Height, PixelFormat, PayloadSize, SensorWidth, SensorHeight,
     AcquisitionMode, AcquisitionStart, AcquisitionStop, AcquisitionFrameRate, AcquisitionFrameCount, AcquisitionStatus,
     TriggerSelector, TriggerMode, TriggerSource, TriggerSoftware,
     ExposureTime, TimestampLatch, TimestampLatchValue, TimestampReset, ChunkFrameID, ChunkTimestamp,
