@@ -149,4 +149,21 @@ fn aravis_discovers_configures_and_streams_the_emulator() {
     let stats = device.join().unwrap();
     println!("rig: {:?}", stats.device);
     assert_eq!(stats.device.frames_dropped, 0, "{stats:#?}");
+
+    // 2 % of the payload packets lost on the way: Aravis asks for them again and
+    // completes every frame; without resend it cannot.
+    let (mut rig, _, _) = build_rig(64, &["gige:127.0.0.1,gvsp_loss=20"], Duration::from_millis(500));
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    let device = std::thread::spawn(move || rig.run(&f).unwrap());
+    let out = run("arv-camera-test-0.8", &["-a", "--no-packet-socket", "--duration=3", "-f", "50"]);
+    let (done, failures, resent) = (stat(&out, "n_completed_buffers"), stat(&out, "n_failures"), stat(&out, "n_resent_packets"));
+    println!("ARAVIS at 2 % packet loss, resend on: {done} frames, {failures} failures, {resent} packets resent");
+    assert!(done >= 10 && resent > 0, "{done} frames, {resent} resent");
+    assert_eq!(failures, 0, "a frame was not recovered by resend");
+    let out = run("arv-camera-test-0.8", &["-a", "--no-packet-socket", "--duration=3", "-f", "50", "-r"]);
+    let (done, failures) = (stat(&out, "n_completed_buffers"), stat(&out, "n_failures"));
+    println!("ARAVIS at 2 % packet loss, resend off: {done} frames complete, {failures} failed");
+    flag.store(true, Ordering::Relaxed);
+    device.join().unwrap();
 }

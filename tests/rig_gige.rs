@@ -4,7 +4,9 @@
 //! privilege (a second host refused, heartbeat expiry), feature registers
 //! (read, write, refused writes), streaming (leader, payload packets of
 //! exactly packet size − 36 bytes but the last, trailer; pixels equal to
-//! the source's), and malformed commands answered and counted.
+//! the source's), malformed commands answered and counted, packet loss
+//! and reordering recovered by PACKETRESEND, and triggers from another
+//! link of the rig streamed on GigE.
 
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -34,6 +36,11 @@ impl Device {
     }
 
     fn start_with(options: &str) -> Device {
+        Device::start_links(options, &[]).0
+    }
+
+    /// The gige link (with `options`) and more links; what opening them printed.
+    fn start_links(options: &str, more: &[&str]) -> (Device, Vec<String>) {
         // A free port (GVCP's 3956 may be taken by another test or a camera).
         let port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
         let sources: Vec<Box<dyn FrameSource>> = vec![Box::new(TestPattern::new(W, H))];
@@ -41,6 +48,11 @@ impl Device {
         let s = LinkSpec::parse(&format!("gige:127.0.0.1:{port}{options}")).unwrap();
         let opened = spec::open(&mut rig, &s, Duration::from_millis(100)).unwrap();
         assert!(opened.announce.unwrap().contains(&port.to_string()));
+        let mut announced = Vec::new();
+        for l in more {
+            let opened = spec::open(&mut rig, &LinkSpec::parse(l).unwrap(), Duration::from_millis(100)).unwrap();
+            announced.extend(opened.announce);
+        }
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let thread = std::thread::spawn(move || {
@@ -49,7 +61,7 @@ impl Device {
             }
             rig.stats()
         });
-        Device { stop, thread: Some(thread), gvcp: SocketAddr::from((Ipv4Addr::LOCALHOST, port)) }
+        (Device { stop, thread: Some(thread), gvcp: SocketAddr::from((Ipv4Addr::LOCALHOST, port)) }, announced)
     }
 
     fn finish(mut self) -> RigStats {
@@ -377,4 +389,32 @@ fn lost_and_reordered_packets_are_recovered_by_resend() {
     println!("8 blocks of {} payload packets: {first} arrived the first time, {resent} resent, {reordered} out of order", expected.len().div_ceil(540));
     assert!(resent > 0 && reordered > 0, "the faults did not happen");
     dev.finish();
+}
+
+#[test]
+fn triggers_from_another_link_give_frames_on_the_gige_stream() {
+    // The controller configures and triggers over a pty; frames go out on GigE only.
+    let (dev, announced) = Device::start_links(",roles=frames+status+control", &["pty,roles=control+trigger"]);
+    let pty = announced.iter().find_map(|a| a.strip_prefix("pty: ")).expect("the pty's path").to_string();
+    let mut h = Host::new(dev.gvcp);
+    let stream = UdpSocket::bind("127.0.0.1:0").unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    assert_eq!(h.write_reg(regmap::CCP, 2), 0);
+    assert_eq!(h.write_reg(regmap::SCDA0, u32::from(Ipv4Addr::LOCALHOST)), 0);
+    assert_eq!(h.write_reg(regmap::SCP0, u32::from(stream.local_addr().unwrap().port())), 0);
+    assert_eq!(h.write_reg(regmap::SCPS0, 1500), 0);
+    let mut c = undique::client::Client::open_serial(&pty).unwrap();
+    c.identify().unwrap();
+    c.arm_triggered("Mono16").unwrap();
+    for i in 0..3u64 {
+        let gate = GateSpec { delay_ps: 2000 + 700 * i, width_ps: 1500, rise_ps: 0, fall_ps: 0 };
+        c.trigger(i as u32, gate).unwrap();
+        let mut expected = vec![0u8; W * H * 2];
+        TestPattern::new(W, H).render_frame(&gate, &Default::default(), 0, PixelFormat::Mono16, &mut expected).unwrap();
+        let b = receive_block(&mut h, &stream, 1500, expected.len(), false);
+        assert!(b.image == expected, "trigger {i}: the GigE block differs from the source");
+    }
+    assert!(c.try_frame().is_none(), "the pty has no frames role");
+    let stats = dev.finish();
+    assert_eq!((stats.device.triggers, stats.device.frames_sent, stats.device.frames_dropped), (3, 3, 0), "{:?}", stats.device);
 }

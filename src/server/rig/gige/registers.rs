@@ -113,9 +113,10 @@ pub(super) fn read_local(shared: &Shared, a: u32) -> Option<u32> {
         NETWORK_INTERFACES => 1,
         MESSAGE_CHANNELS => 0,
         STREAM_CHANNELS => 1,
-        // User-defined name (bit 0 = MSB) and serial number; PACKETRESEND
-        // (bit 30) and WRITEMEM (bit 31 = LSB).
-        GVCP_CAPABILITY => 0xC000_0003,
+        // The standard numbers bits from the MSB (bit 0): user-defined name
+        // (0), serial number (1), PACKETRESEND (29), WRITEMEM (30); bit 31,
+        // concatenated commands, is not offered.
+        GVCP_CAPABILITY => 0xC000_0006,
         HEARTBEAT_TIMEOUT => st.heartbeat_ms,
         TIMESTAMP_TICK_FREQUENCY_HIGH => (TIMESTAMP_TICK_HZ >> 32) as u32,
         TIMESTAMP_TICK_FREQUENCY_LOW => TIMESTAMP_TICK_HZ as u32,
