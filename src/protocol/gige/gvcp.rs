@@ -114,13 +114,13 @@ impl<'a> Command<'a> {
         Ok(match self.command {
             command::DISCOVERY => Request::Discovery,
             command::READREG => {
-                if p.is_empty() || p.len() % 4 != 0 || p.len() / 4 > MAX_REGS {
+                if p.is_empty() || !p.len().is_multiple_of(4) || p.len() / 4 > MAX_REGS {
                     return Err(bad("READREG takes 1 to 135 addresses of 4 bytes"));
                 }
                 Request::ReadReg { addresses: p }
             }
             command::WRITEREG => {
-                if p.is_empty() || p.len() % 8 != 0 || p.len() / 8 > MAX_REGS {
+                if p.is_empty() || !p.len().is_multiple_of(8) || p.len() / 8 > MAX_REGS {
                     return Err(bad("WRITEREG takes 1 to 135 address and value pairs of 8 bytes"));
                 }
                 Request::WriteReg { pairs: p }

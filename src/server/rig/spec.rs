@@ -145,15 +145,17 @@ impl LinkSpec {
                     return Err(err(format!("`{key}` applies to gige links only")));
                 }
                 ("gvsp_loss", Some(v)) => {
-                    let LinkKind::Gige(g) = &mut l.kind else { unreachable!("checked above") };
-                    g.faults.loss_per_mille = parse_number(v)
-                        .and_then(|n| u32::try_from(n).ok())
+                    let n = parse_number(v)
                         .filter(|n| *n <= 1000)
                         .ok_or_else(|| err(format!("gvsp_loss `{v}` is not a number of packets per thousand (0 to 1000)")))?;
+                    if let LinkKind::Gige(g) = &mut l.kind {
+                        g.faults.loss_per_mille = n;
+                    }
                 }
                 ("gvsp_reorder", None) => {
-                    let LinkKind::Gige(g) = &mut l.kind else { unreachable!("checked above") };
-                    g.faults.reorder = true;
+                    if let LinkKind::Gige(g) = &mut l.kind {
+                        g.faults.reorder = true;
+                    }
                 }
                 ("chunk_bytes", Some(v)) => {
                     if !matches!(l.kind, LinkKind::UsbGadget(_)) {
@@ -406,6 +408,10 @@ mod tests {
             k => panic!("{k:?}"),
         }
         assert_eq!(LinkSpec::parse("pty,roles=frames").unwrap().roles, Roles::FRAMES);
+        let g = LinkSpec::parse("gige:127.0.0.2:4000,gvsp_loss=10,gvsp_reorder").unwrap();
+        let LinkKind::Gige(gc) = &g.kind else { panic!("{g:?}") };
+        assert_eq!((gc.ip, gc.port, gc.faults.loss_per_mille, gc.faults.reorder), ("127.0.0.2".parse().unwrap(), 4000, 10, true));
+        assert_eq!(LinkSpec::parse("gige").unwrap().kind, LinkKind::Gige(super::super::gige::GigeConfig::default()));
         let u = LinkSpec::parse("usb-gadget,vid=0x1234,pid=0x5678,serial=UQ-0042,udc=dummy_udc.0").unwrap();
         let want = GadgetConfig { vid: 0x1234, pid: 0x5678, serial: "UQ-0042".into(), udc: Some("dummy_udc.0".into()) };
         assert_eq!(u.kind, LinkKind::UsbGadget(want));
@@ -434,6 +440,11 @@ mod tests {
             ("usb", "unknown link kind"),
             ("usb-gadget,vid=0x12345", "16-bit"),
             ("usb-gadget,fd", "CAN links only"),
+            ("gige:300.0.0.1", "not an IPv4 address"),
+            ("gige:127.0.0.1:99999", "not a UDP port"),
+            ("gige,gvsp_loss=2000", "per thousand"),
+            ("pty,gvsp_loss=5", "gige links only"),
+            ("usb-gadget,gvsp_reorder", "gige links only"),
             ("pty,vid=1", "USB links only"),
             ("can", "needs an interface"),
             ("can:vcan0,roles=frames", "not frames"),

@@ -110,7 +110,7 @@ pub(super) fn handle_command(shared: &Shared, d: &[u8], host: SocketAddr, out: &
                 let a = gvcp::Request::read_address(addresses, i);
                 match read_local(shared, a) {
                     Some(v) => out[gvcp::HEADER_LEN + 4 * i..gvcp::HEADER_LEN + 4 * i + 4].copy_from_slice(&v.to_be_bytes()),
-                    None => return Some(ack(out, if a % 4 != 0 { Status::BadAlignment } else { Status::InvalidAddress }, 4 * i)),
+                    None => return Some(ack(out, if !a.is_multiple_of(4) { Status::BadAlignment } else { Status::InvalidAddress }, 4 * i)),
                 }
             }
             Some(ack(out, Status::Success, 4 * count))

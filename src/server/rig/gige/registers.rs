@@ -93,7 +93,7 @@ pub(super) fn read_memory(shared: &Shared, address: u32, out: &mut [u8]) -> Resu
 /// `read_memory`); `None` where there is none.
 pub(super) fn read_local(shared: &Shared, a: u32) -> Option<u32> {
     use regmap::*;
-    if a % 4 != 0 {
+    if !a.is_multiple_of(4) {
         return None;
     }
     let st = shared.lock();
@@ -138,7 +138,7 @@ pub(super) fn read_local(shared: &Shared, a: u32) -> Option<u32> {
 
 pub(super) fn write_local(shared: &Shared, a: u32, v: u32, host: SocketAddr) -> Result<(), Status> {
     use regmap::*;
-    if a % 4 != 0 {
+    if !a.is_multiple_of(4) {
         return Err(Status::BadAlignment);
     }
     let mut st = shared.lock();
