@@ -5,8 +5,8 @@
 //! (read, write, refused writes), streaming (leader, payload packets of
 //! exactly packet size − 36 bytes but the last, trailer; pixels equal to
 //! the source's), malformed commands answered and counted, packet loss
-//! and reordering recovered by PACKETRESEND, and triggers from another
-//! link of the rig streamed on GigE.
+//! and reordering recovered by PACKETRESEND, and triggers from other
+//! links of the rig (a pty, a CAN bus) streamed on GigE.
 
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -41,6 +41,18 @@ impl Device {
 
     /// The gige link (with `options`) and more links; what opening them printed.
     fn start_links(options: &str, more: &[&str]) -> (Device, Vec<String>) {
+        Device::start_custom(options, |rig| {
+            let mut announced = Vec::new();
+            for l in more {
+                let opened = spec::open(rig, &LinkSpec::parse(l).unwrap(), Duration::from_millis(100)).unwrap();
+                announced.extend(opened.announce);
+            }
+            announced
+        })
+    }
+
+    /// The gige link, then whatever `more` adds to the rig.
+    fn start_custom(options: &str, more: impl FnOnce(&mut Rig) -> Vec<String>) -> (Device, Vec<String>) {
         // A free port (GVCP's 3956 may be taken by another test or a camera).
         let port = UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
         let sources: Vec<Box<dyn FrameSource>> = vec![Box::new(TestPattern::new(W, H))];
@@ -48,11 +60,7 @@ impl Device {
         let s = LinkSpec::parse(&format!("gige:127.0.0.1:{port}{options}")).unwrap();
         let opened = spec::open(&mut rig, &s, Duration::from_millis(100)).unwrap();
         assert!(opened.announce.unwrap().contains(&port.to_string()));
-        let mut announced = Vec::new();
-        for l in more {
-            let opened = spec::open(&mut rig, &LinkSpec::parse(l).unwrap(), Duration::from_millis(100)).unwrap();
-            announced.extend(opened.announce);
-        }
+        let announced = more(&mut rig);
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let thread = std::thread::spawn(move || {
@@ -417,4 +425,52 @@ fn triggers_from_another_link_give_frames_on_the_gige_stream() {
     assert!(c.try_frame().is_none(), "the pty has no frames role");
     let stats = dev.finish();
     assert_eq!((stats.device.triggers, stats.device.frames_sent, stats.device.frames_dropped), (3, 3, 0), "{:?}", stats.device);
+}
+
+#[test]
+fn can_triggers_give_frames_on_the_gige_stream() {
+    use undique::link::can::mock::{MockBus, MockBusConfig};
+    use undique::link::can::CanInterface;
+    use undique::protocol::can::CanRequest;
+    let bus = MockBus::new(MockBusConfig::default());
+    let can_spec = LinkSpec::parse("can:mock,roles=trigger+status").unwrap();
+    let plan = can_spec.can.plan;
+    let device_node = bus.node("device");
+    let (dev, _) = Device::start_custom("", move |rig| {
+        spec::add_can(rig, "can:mock", &can_spec, Box::new(device_node)).unwrap();
+        Vec::new()
+    });
+    let mut controller = bus.node("controller");
+    let mut h = Host::new(dev.gvcp);
+    let stream = UdpSocket::bind("127.0.0.1:0").unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    assert_eq!(h.write_reg(regmap::CCP, 2), 0);
+    assert_eq!(h.write_reg(regmap::SCDA0, u32::from(Ipv4Addr::LOCALHOST)), 0);
+    assert_eq!(h.write_reg(regmap::SCP0, u32::from(stream.local_addr().unwrap().port())), 0);
+    assert_eq!(h.write_reg(regmap::SCPS0, 1500), 0);
+    // The GigE host arms the device; the timing controller on the bus triggers it.
+    assert_eq!(h.set_enum("TriggerMode", "On"), 0);
+    assert_eq!(h.execute("AcquisitionStart"), 0);
+    for i in 0..3u16 {
+        let gate = GateSpec { delay_ps: 3000 + 900 * u64::from(i), width_ps: 2000, rise_ps: 0, fall_ps: 0 };
+        let f = CanRequest::GateTrigger { gate_id: i, delay_ps: gate.delay_ps, width_ps: gate.width_ps }.emit(&plan).unwrap();
+        controller.send(&f, Duration::from_millis(100)).unwrap();
+        let mut expected = vec![0u8; W * H * 2];
+        TestPattern::new(W, H).render_frame(&gate, &Default::default(), 0, PixelFormat::Mono16, &mut expected).unwrap();
+        let b = receive_block(&mut h, &stream, 1500, expected.len(), false);
+        assert!(b.image == expected, "CAN trigger {i}: the GigE block differs from the source");
+    }
+    let stats = dev.finish();
+    assert_eq!((stats.device.triggers, stats.device.frames_sent, stats.device.frames_dropped), (3, 3, 0), "{:?}", stats.device);
+}
+
+#[test]
+fn a_link_without_the_control_role_refuses_writes_as_access_denied() {
+    let dev = Device::start_with(",roles=frames+status");
+    let mut h = Host::new(dev.gvcp);
+    assert_eq!(h.write_reg(regmap::CCP, 2), 0, "the privilege is the link's own");
+    assert_eq!(h.set_f64("ExposureTime", 7.0), ACCESS_DENIED, "the device refuses: no control role");
+    let (w, _) = Host::feature("Width");
+    assert_eq!(h.write_mem(w, &5i64.to_be_bytes()), WRITE_PROTECT, "a read-only register");
+    dev.finish();
 }

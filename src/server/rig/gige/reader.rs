@@ -215,6 +215,7 @@ pub(super) fn feature_request(shared: &Shared, address: u32, len: u32, c: Comman
     let mut payload = [0u8; 300];
     let (ty, n) = match write {
         None => (msg_type::READ_FEATURE, Message::ReadFeature { id }.emit(&mut payload)),
+        Some(_) if f.access == crate::protocol::Access::RO => return Some(Some(Status::WriteProtect)),
         Some(data) => {
             // A value register is written whole (8-byte registers by WRITEMEM).
             if offset != 0 || (len != reg_len && f.ty != FeatureType::String) {

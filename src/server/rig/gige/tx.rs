@@ -106,8 +106,9 @@ impl GigeTx {
 pub(super) fn status_of(code: u16) -> Status {
     use crate::protocol::ErrorCode as E;
     match code {
-        // Writing a read-only feature is refused as AccessDenied by UGCP.
-        c if c == E::AccessDenied as u16 => Status::WriteProtect,
+        // Read-only registers are refused by the link itself (WriteProtect);
+        // the device's AccessDenied is the link's roles.
+        c if c == E::AccessDenied as u16 => Status::AccessDenied,
         c if c == E::UnknownFeature as u16 => Status::InvalidAddress,
         c if c == E::OutOfRange as u16 || c == E::WrongType as u16 => Status::InvalidParameter,
         c if c == E::WrongState as u16 => Status::Busy,
