@@ -337,33 +337,46 @@ fn receive_block(h: &mut Host, stream: &UdpSocket, packet_size: usize, len: usiz
 }
 
 /// Sets up the stream channel and free-running acquisition; the expected image.
-fn stream_setup(h: &mut Host, stream: &UdpSocket, packet_size: u32) -> Vec<u8> {
+/// Takes control and points the stream channel at a new socket of this host.
+fn open_stream(h: &mut Host, packet_size: u32) -> UdpSocket {
+    let stream = UdpSocket::bind("127.0.0.1:0").unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
     assert_eq!(h.write_reg(regmap::CCP, 2), 0);
     assert_eq!(h.write_reg(regmap::SCDA0, u32::from(Ipv4Addr::LOCALHOST)), 0);
     assert_eq!(h.write_reg(regmap::SCP0, u32::from(stream.local_addr().unwrap().port())), 0);
     assert_eq!(h.write_reg(regmap::SCPS0, packet_size), 0);
     assert_eq!(h.read_reg(regmap::SCPS0).unwrap(), packet_size);
+    stream
+}
+
+/// The source's Mono16 image for `gate`.
+fn expected_image(gate: &GateSpec) -> Vec<u8> {
+    let mut expected = vec![0u8; W * H * 2];
+    TestPattern::new(W, H).render_frame(gate, &Default::default(), 0, PixelFormat::Mono16, &mut expected).unwrap();
+    expected
+}
+
+/// Opens the stream channel and starts free-running acquisition; the
+/// stream socket and the expected image.
+fn stream_setup(h: &mut Host, packet_size: u32) -> (UdpSocket, Vec<u8>) {
+    let stream = open_stream(h, packet_size);
     let gate = GateSpec {
         delay_ps: h.get_i64("UndGateDelay") as u64,
         width_ps: h.get_i64("UndGateWidth") as u64,
         rise_ps: h.get_i64("UndGateRise") as u32,
         fall_ps: h.get_i64("UndGateFall") as u32,
     };
-    let mut expected = vec![0u8; W * H * 2];
-    TestPattern::new(W, H).render_frame(&gate, &Default::default(), 0, PixelFormat::Mono16, &mut expected).unwrap();
     assert_eq!(h.set_enum("TriggerMode", "Off"), 0);
     assert_eq!(h.set_f64("AcquisitionFrameRate", 20.0), 0);
     assert_eq!(h.execute("AcquisitionStart"), 0);
-    expected
+    (stream, expected_image(&gate))
 }
 
 #[test]
 fn frames_stream_as_gvsp_blocks_equal_to_the_source() {
     let dev = Device::start();
     let mut h = Host::new(dev.gvcp);
-    let stream = UdpSocket::bind("127.0.0.1:0").unwrap();
-    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
-    let expected = stream_setup(&mut h, &stream, 1000);
+    let (stream, expected) = stream_setup(&mut h, 1000);
     let mut last = None;
     for _ in 0..5 {
         let b = receive_block(&mut h, &stream, 1000, expected.len(), false);
@@ -384,9 +397,7 @@ fn lost_and_reordered_packets_are_recovered_by_resend() {
     // 10 % of the payload packets dropped on their first sending, 10 % swapped.
     let dev = Device::start_with(",gvsp_loss=100,gvsp_reorder");
     let mut h = Host::new(dev.gvcp);
-    let stream = UdpSocket::bind("127.0.0.1:0").unwrap();
-    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
-    let expected = stream_setup(&mut h, &stream, 576);
+    let (stream, expected) = stream_setup(&mut h, 576);
     let (mut resent, mut reordered, mut first) = (0, 0, 0);
     for _ in 0..8 {
         let b = receive_block(&mut h, &stream, 576, expected.len(), true);
@@ -405,20 +416,14 @@ fn triggers_from_another_link_give_frames_on_the_gige_stream() {
     let (dev, announced) = Device::start_links(",roles=frames+status+control", &["pty,roles=control+trigger"]);
     let pty = announced.iter().find_map(|a| a.strip_prefix("pty: ")).expect("the pty's path").to_string();
     let mut h = Host::new(dev.gvcp);
-    let stream = UdpSocket::bind("127.0.0.1:0").unwrap();
-    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
-    assert_eq!(h.write_reg(regmap::CCP, 2), 0);
-    assert_eq!(h.write_reg(regmap::SCDA0, u32::from(Ipv4Addr::LOCALHOST)), 0);
-    assert_eq!(h.write_reg(regmap::SCP0, u32::from(stream.local_addr().unwrap().port())), 0);
-    assert_eq!(h.write_reg(regmap::SCPS0, 1500), 0);
+    let stream = open_stream(&mut h, 1500);
     let mut c = undique::client::Client::open_serial(&pty).unwrap();
     c.identify().unwrap();
     c.arm_triggered("Mono16").unwrap();
     for i in 0..3u64 {
         let gate = GateSpec { delay_ps: 2000 + 700 * i, width_ps: 1500, rise_ps: 0, fall_ps: 0 };
         c.trigger(i as u32, gate).unwrap();
-        let mut expected = vec![0u8; W * H * 2];
-        TestPattern::new(W, H).render_frame(&gate, &Default::default(), 0, PixelFormat::Mono16, &mut expected).unwrap();
+        let expected = expected_image(&gate);
         let b = receive_block(&mut h, &stream, 1500, expected.len(), false);
         assert!(b.image == expected, "trigger {i}: the GigE block differs from the source");
     }
@@ -442,12 +447,7 @@ fn can_triggers_give_frames_on_the_gige_stream() {
     });
     let mut controller = bus.node("controller");
     let mut h = Host::new(dev.gvcp);
-    let stream = UdpSocket::bind("127.0.0.1:0").unwrap();
-    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
-    assert_eq!(h.write_reg(regmap::CCP, 2), 0);
-    assert_eq!(h.write_reg(regmap::SCDA0, u32::from(Ipv4Addr::LOCALHOST)), 0);
-    assert_eq!(h.write_reg(regmap::SCP0, u32::from(stream.local_addr().unwrap().port())), 0);
-    assert_eq!(h.write_reg(regmap::SCPS0, 1500), 0);
+    let stream = open_stream(&mut h, 1500);
     // The GigE host arms the device; the timing controller on the bus triggers it.
     assert_eq!(h.set_enum("TriggerMode", "On"), 0);
     assert_eq!(h.execute("AcquisitionStart"), 0);
@@ -455,8 +455,7 @@ fn can_triggers_give_frames_on_the_gige_stream() {
         let gate = GateSpec { delay_ps: 3000 + 900 * u64::from(i), width_ps: 2000, rise_ps: 0, fall_ps: 0 };
         let f = CanRequest::GateTrigger { gate_id: i, delay_ps: gate.delay_ps, width_ps: gate.width_ps }.emit(&plan).unwrap();
         controller.send(&f, Duration::from_millis(100)).unwrap();
-        let mut expected = vec![0u8; W * H * 2];
-        TestPattern::new(W, H).render_frame(&gate, &Default::default(), 0, PixelFormat::Mono16, &mut expected).unwrap();
+        let expected = expected_image(&gate);
         let b = receive_block(&mut h, &stream, 1500, expected.len(), false);
         assert!(b.image == expected, "CAN trigger {i}: the GigE block differs from the source");
     }

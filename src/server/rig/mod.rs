@@ -412,16 +412,7 @@ impl Rig {
                 eprintln!("link {}: CAN {error:?}", ports[port].name);
                 ports[port].tx.bus_error(error);
                 let count = self.bus_errors[port];
-                let e = EventRepr {
-                    kind: crate::protocol::EventKind::Error as u16,
-                    code: ErrorCode::LinkFault as u16,
-                    timestamp_ns: core.since_t0(Instant::now()),
-                    frame_id: crate::protocol::NO_REF as u64,
-                    gate_id: bus_error_code(error) as u32,
-                    count,
-                };
-                core.stats.error_events += 1;
-                let _ = RigOutputs { ports }.event(&e);
+                link_fault(core, ports, bus_error_code(error) as u32, count);
             }
             Input::Line { port, event } => {
                 eprintln!("link {}: {event:?}", ports[port].name);
@@ -436,16 +427,7 @@ impl Rig {
                     LineEvent::Overrun(n) | LineEvent::Break(n) | LineEvent::Framing(n) | LineEvent::Parity(n) => n,
                     LineEvent::Vanished | LineEvent::Reopened => 1,
                 };
-                let e = EventRepr {
-                    kind: crate::protocol::EventKind::Error as u16,
-                    code: ErrorCode::LinkFault as u16,
-                    timestamp_ns: core.since_t0(Instant::now()),
-                    frame_id: crate::protocol::NO_REF as u64,
-                    gate_id: line_event_code(event) as u32,
-                    count: count as _,
-                };
-                core.stats.error_events += 1;
-                let _ = RigOutputs { ports }.event(&e);
+                link_fault(core, ports, line_event_code(event) as u32, count as _);
             }
             Input::Down { port, reason } => {
                 eprintln!("link {}: down: {reason}", ports[port].name);
@@ -537,6 +519,21 @@ fn sum_rx(ports: &[Port]) -> DecoderStats {
 /// A request from a link, checked against the link's roles: Identify and
 /// Ping are always answered, a Trigger needs the trigger or control role,
 /// everything else the control role.
+/// A LinkFault Error event on every status link: `code` says what the
+/// link saw (bus error or line event), `count` how often.
+fn link_fault(core: &mut Core, ports: &mut [Port], code: u32, count: u64) {
+    let e = EventRepr {
+        kind: crate::protocol::EventKind::Error as u16,
+        code: ErrorCode::LinkFault as u16,
+        timestamp_ns: core.since_t0(Instant::now()),
+        frame_id: crate::protocol::NO_REF as u64,
+        gate_id: code,
+        count,
+    };
+    core.stats.error_events += 1;
+    let _ = RigOutputs { ports }.event(&e);
+}
+
 fn handle_request(core: &mut Core, out: &mut RigOutputs<'_>, port: usize, roles: Roles, r: &Request, at: Instant) -> Result<(), LinkError> {
     let allowed = match r.ty {
         msg_type::IDENTIFY | msg_type::PING => true,
