@@ -100,11 +100,14 @@ pub fn bits_per_byte(s: &SerialSettings) -> u32 {
 struct LineClock {
     base: Instant,
     n: u64,
+    /// Nothing sent yet: the first byte starts the line's clock, however
+    /// soon after the link was opened it comes.
+    fresh: bool,
 }
 
 impl LineClock {
     fn new() -> LineClock {
-        LineClock { base: Instant::now(), n: 0 }
+        LineClock { base: Instant::now(), n: 0, fresh: true }
     }
 
     /// When the last byte counted so far is (or was) off the wire.
@@ -115,7 +118,7 @@ impl LineClock {
     /// Restarts the busy period at `now` if the line has been idle longer
     /// than the slack (see the module docs).
     fn resume(&mut self, rate: &LineRate, now: Instant) {
-        if now > self.busy_until(rate) + CONTINUE_SLACK {
+        if std::mem::take(&mut self.fresh) || now > self.busy_until(rate) + CONTINUE_SLACK {
             self.base = now;
             self.n = 0;
         }
