@@ -31,21 +31,27 @@
 
 pub mod bench;
 pub mod cache;
+pub mod detector;
 pub mod gate;
 pub mod library;
 pub mod noise;
+mod planes;
 pub mod range;
+pub mod sweep;
 pub mod synthetic;
 
 pub use cache::{load_or_render, load_or_render_report, CacheError, CacheOutcome};
 pub use library::{LibraryError, LoadedScene, SceneLibrary};
+pub use detector::{DetectorConfig, NoiseModel};
 pub use range::{RangeConfig, RangeMethod};
+pub use sweep::{sweep, GateSweep, SweepError};
 
 use crate::engine::result::analyzer_mueller;
 use crate::engine::RenderResult;
 use crate::scene::{Analyzer, PulseShape, Scene, TimeBinning};
+use detector::DetectorModel;
 use gate::{PlaneKind, Taps};
-use noise::RowRng;
+use planes::{accumulate, build_planes, Stream, Streams, BLOCK_PIXELS, MAX_STREAMS};
 
 /// A detection gate on the wire: picosecond resolution, optional linear
 /// rise and fall (trapezoidal gate); `delay_ps` is measured from the laser
@@ -100,99 +106,6 @@ impl PixelFormat {
 /// Value of a range pixel without a valid return.
 pub const RANGE_INVALID_MM: u16 = 0xFFFF;
 
-/// Detector model parameters (see `docs/sensor.md`).
-#[derive(Clone, Debug, PartialEq)]
-pub struct DetectorConfig {
-    /// Photoelectrons per incident photon, 0…1.
-    pub quantum_efficiency: f64,
-    /// Electron multiplication gain (intensifier / APD); 1 for a plain sensor.
-    pub gain: f64,
-    /// Excess noise factor F of the gain stage (≥ 1).
-    pub excess_noise_factor: f64,
-    /// Dark electrons per second of open gate, before the gain (they are
-    /// multiplied like photoelectrons), e⁻/s per pixel.
-    pub dark_current_e_per_s: f64,
-    /// RMS read noise after the gain, e⁻.
-    pub read_noise_e: f64,
-    /// Electrons per ADC count.
-    pub conversion_e_per_count: f64,
-    /// ADC resolution, 1…16 bits; codes 0…2^bits − 1.
-    pub adc_bits: u32,
-    /// Charge capacity of a pixel after the gain, e⁻ (may be infinite).
-    pub full_well_e: f64,
-    /// When false, frames are the noise-free expected values.
-    pub noise: bool,
-    /// Noise is a deterministic function of (seed, frame id).
-    pub seed: u64,
-}
-
-impl Default for DetectorConfig {
-    /// A generic gated intensified camera (ICCD): QE 0.25, gain 200 with
-    /// F = 1.6, 12-bit ADC at 25 e⁻/count, full well 100 000 e⁻, 8 e⁻ read noise.
-    fn default() -> Self {
-        DetectorConfig {
-            quantum_efficiency: 0.25,
-            gain: 200.0,
-            excess_noise_factor: 1.6,
-            dark_current_e_per_s: 1.0e3,
-            read_noise_e: 8.0,
-            conversion_e_per_count: 25.0,
-            adc_bits: 12,
-            full_well_e: 100_000.0,
-            noise: true,
-            seed: 0,
-        }
-    }
-}
-
-impl DetectorConfig {
-    /// A perfect, noise-free counter: one count per photon, 16 bits, no saturation.
-    pub fn ideal() -> Self {
-        DetectorConfig {
-            quantum_efficiency: 1.0,
-            gain: 1.0,
-            excess_noise_factor: 1.0,
-            dark_current_e_per_s: 0.0,
-            read_noise_e: 0.0,
-            conversion_e_per_count: 1.0,
-            adc_bits: 16,
-            full_well_e: f64::INFINITY,
-            noise: false,
-            seed: 0,
-        }
-    }
-
-    /// Checks every parameter's range.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let check = |field: &'static str, value: f64, ok: bool, expected: &'static str| {
-            if ok {
-                Ok(())
-            } else {
-                Err(ConfigError::Parameter { field, value, expected })
-            }
-        };
-        let q = self.quantum_efficiency;
-        check("quantum_efficiency", q, q.is_finite() && (0.0..=1.0).contains(&q), "0 ≤ QE ≤ 1")?;
-        check("gain", self.gain, self.gain.is_finite() && self.gain > 0.0, "finite and > 0")?;
-        let f = self.excess_noise_factor;
-        check("excess_noise_factor", f, f.is_finite() && f >= 1.0, "finite and ≥ 1")?;
-        let d = self.dark_current_e_per_s;
-        check("dark_current_e_per_s", d, d.is_finite() && d >= 0.0, "finite and ≥ 0")?;
-        let r = self.read_noise_e;
-        check("read_noise_e", r, r.is_finite() && r >= 0.0, "finite and ≥ 0")?;
-        let c = self.conversion_e_per_count;
-        check("conversion_e_per_count", c, c.is_finite() && c > 0.0, "finite and > 0")?;
-        check("adc_bits", self.adc_bits as f64, (1..=16).contains(&self.adc_bits), "1 to 16")?;
-        let w = self.full_well_e;
-        check("full_well_e", w, !w.is_nan() && w > 0.0, "> 0 (may be infinite)")?;
-        Ok(())
-    }
-
-    /// Largest ADC code, 2^bits − 1.
-    pub fn adc_max(&self) -> u32 {
-        (1u32 << self.adc_bits.clamp(1, 16)) - 1
-    }
-}
 
 /// The optical facts the sensor needs besides the cube.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -242,20 +155,6 @@ pub enum Float32Units {
     Joules,
 }
 
-/// How detector noise is drawn (the statistics are those of `docs/sensor.md`).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub enum NoiseModel {
-    /// Poisson photoelectrons, gamma-distributed gain, Gaussian read noise:
-    /// exact at every signal level.
-    #[default]
-    Exact,
-    /// Exact below `min_mean_e` expected primary electrons (photo + dark) in
-    /// a pixel; from there on shot and gain noise are one Gaussian with the
-    /// model's mean G·μ and variance F·G²·μ (clipped at 0 charge). Faster for
-    /// bright pixels; the skewness (2F − 1)/√(F·μ) of the exact model is lost.
-    Gaussian { min_mean_e: f64 },
-}
-
 #[derive(Debug, thiserror::Error)]
 pub enum SensorError {
     #[error("output buffer holds {got} bytes, the frame needs {need}")]
@@ -275,104 +174,6 @@ pub enum ConfigError {
     Optics { field: &'static str, value: f64 },
     #[error("range parameter {field} = {value} is out of range")]
     Range { field: &'static str, value: f64 },
-}
-
-/// Why a gate sweep is invalid.
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
-pub enum SweepError {
-    #[error("a gate sweep needs at least one step")]
-    NoSteps,
-    #[error("a one-step sweep cannot include both ends {start_ps} ps and {end_ps} ps")]
-    OneStepTwoEnds { start_ps: u64, end_ps: u64 },
-}
-
-/// Sequential gating: `steps` gates of width `width_ps` whose delays go
-/// from `start_delay_ps` to `end_delay_ps`, both included, evenly spaced
-/// (rounded to the picosecond); `end < start` sweeps backwards. One step
-/// needs `start == end`.
-pub fn sweep(start_delay_ps: u64, end_delay_ps: u64, steps: u32, width_ps: u64) -> Result<GateSweep, SweepError> {
-    if steps == 0 {
-        return Err(SweepError::NoSteps);
-    }
-    if steps == 1 && start_delay_ps != end_delay_ps {
-        return Err(SweepError::OneStepTwoEnds { start_ps: start_delay_ps, end_ps: end_delay_ps });
-    }
-    Ok(GateSweep { start: start_delay_ps, end: end_delay_ps, steps, width_ps, rise_ps: 0, fall_ps: 0, next: 0 })
-}
-
-/// The gates of a sweep, in order (see [`sweep`]).
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct GateSweep {
-    start: u64,
-    end: u64,
-    steps: u32,
-    width_ps: u64,
-    rise_ps: u32,
-    fall_ps: u32,
-    next: u32,
-}
-
-impl GateSweep {
-    /// The same sweep with trapezoidal gates.
-    pub fn with_ramps(mut self, rise_ps: u32, fall_ps: u32) -> Self {
-        self.rise_ps = rise_ps;
-        self.fall_ps = fall_ps;
-        self
-    }
-
-    pub fn steps(&self) -> u32 {
-        self.steps
-    }
-
-    /// Gate number `i` (0-based; `i < steps`).
-    pub fn gate(&self, i: u32) -> GateSpec {
-        let delay = if self.steps == 1 {
-            self.start
-        } else {
-            let span = self.end as i128 - self.start as i128;
-            let den = (self.steps - 1) as i128;
-            let num = span * i as i128;
-            // Round half away from zero.
-            let q = (2 * num + num.signum() * den) / (2 * den);
-            (self.start as i128 + q) as u64
-        };
-        GateSpec { delay_ps: delay, width_ps: self.width_ps, rise_ps: self.rise_ps, fall_ps: self.fall_ps }
-    }
-}
-
-impl Iterator for GateSweep {
-    type Item = GateSpec;
-    fn next(&mut self) -> Option<GateSpec> {
-        if self.next >= self.steps {
-            return None;
-        }
-        let g = self.gate(self.next);
-        self.next += 1;
-        Some(g)
-    }
-    fn size_hint(&self) -> (usize, Option<usize>) {
-        let n = (self.steps - self.next) as usize;
-        (n, Some(n))
-    }
-}
-
-impl ExactSizeIterator for GateSweep {}
-
-/// Pixels accumulated per block (the block's energies stay in L1).
-const BLOCK_PIXELS: usize = 1024;
-/// Most weighted plane streams of one frame (taps × Stokes components).
-const MAX_STREAMS: usize = gate::MAX_TAPS * 4;
-
-#[derive(Clone, Copy, Default)]
-struct Stream {
-    offset: usize,
-    weight: f64,
-}
-
-/// Weighted planes of one frame; fixed capacity, on the stack.
-struct Streams {
-    s: [Stream; MAX_STREAMS],
-    len: usize,
 }
 
 pub struct Sensor {
@@ -708,311 +509,9 @@ impl Sensor {
     }
 }
 
-/// First- and second-order cumulative sums over time, `[kind][edge−1][stokes][pixel]`.
-fn build_planes(cube: &[f64], pixels: usize, bins: usize) -> Vec<f64> {
-    let plane = 4 * pixels;
-    let mut planes = vec![0.0; 2 * bins * plane];
-    let (first, second) = planes.split_at_mut(bins * plane);
-    let mut f = vec![0.0f64; plane];
-    let mut g = vec![0.0f64; plane];
-    for k in 0..bins {
-        let src = &cube[k * plane..(k + 1) * plane];
-        let fd = &mut first[k * plane..(k + 1) * plane];
-        let gd = &mut second[k * plane..(k + 1) * plane];
-        for p in 0..pixels {
-            for s in 0..4 {
-                let i = s * pixels + p;
-                let before = f[i];
-                let after = before + src[p * 4 + s];
-                f[i] = after;
-                g[i] += 0.5 * (before + after);
-                fd[i] = after;
-                gd[i] = g[i];
-            }
-        }
-    }
-    planes
-}
-
-/// `e[i] = Σ_streams weight · plane[offset + p0 + i]`, four streams per pass.
-/// On x86-64 with AVX2 the same code runs with 256-bit vectors (no FMA
-/// contraction, so the results are bit-identical to the baseline build).
-fn accumulate(planes: &[f64], st: &Streams, p0: usize, e: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2 (checked just above).
-        unsafe { accumulate_avx2(planes, st, p0, e) };
-        return;
-    }
-    accumulate_generic(planes, st, p0, e)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn accumulate_avx2(planes: &[f64], st: &Streams, p0: usize, e: &mut [f64]) {
-    accumulate_generic(planes, st, p0, e)
-}
-
-#[inline(always)]
-fn accumulate_generic(planes: &[f64], st: &Streams, p0: usize, e: &mut [f64]) {
-    let n = e.len();
-    let streams = &st.s[..st.len];
-    if streams.is_empty() {
-        e.fill(0.0);
-        return;
-    }
-    let sl = |s: &Stream| &planes[s.offset + p0..s.offset + p0 + n];
-    for (ci, c) in streams.chunks(4).enumerate() {
-        let first = ci == 0;
-        match c.len() {
-            4 => {
-                let (a, b, cc, d) = (sl(&c[0]), sl(&c[1]), sl(&c[2]), sl(&c[3]));
-                let (wa, wb, wc, wd) = (c[0].weight, c[1].weight, c[2].weight, c[3].weight);
-                if first {
-                    for ((((o, a), b), cc), d) in e.iter_mut().zip(a).zip(b).zip(cc).zip(d) {
-                        *o = wa * a + wb * b + wc * cc + wd * d;
-                    }
-                } else {
-                    for ((((o, a), b), cc), d) in e.iter_mut().zip(a).zip(b).zip(cc).zip(d) {
-                        *o += wa * a + wb * b + wc * cc + wd * d;
-                    }
-                }
-            }
-            3 => {
-                let (a, b, cc) = (sl(&c[0]), sl(&c[1]), sl(&c[2]));
-                let (wa, wb, wc) = (c[0].weight, c[1].weight, c[2].weight);
-                if first {
-                    for (((o, a), b), cc) in e.iter_mut().zip(a).zip(b).zip(cc) {
-                        *o = wa * a + wb * b + wc * cc;
-                    }
-                } else {
-                    for (((o, a), b), cc) in e.iter_mut().zip(a).zip(b).zip(cc) {
-                        *o += wa * a + wb * b + wc * cc;
-                    }
-                }
-            }
-            2 => {
-                let (a, b) = (sl(&c[0]), sl(&c[1]));
-                let (wa, wb) = (c[0].weight, c[1].weight);
-                if first {
-                    for ((o, a), b) in e.iter_mut().zip(a).zip(b) {
-                        *o = wa * a + wb * b;
-                    }
-                } else {
-                    for ((o, a), b) in e.iter_mut().zip(a).zip(b) {
-                        *o += wa * a + wb * b;
-                    }
-                }
-            }
-            _ => {
-                let a = sl(&c[0]);
-                let wa = c[0].weight;
-                if first {
-                    for (o, a) in e.iter_mut().zip(a) {
-                        *o = wa * a;
-                    }
-                } else {
-                    for (o, a) in e.iter_mut().zip(a) {
-                        *o += wa * a;
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// The detector chain with its per-frame constants.
-struct DetectorModel {
-    /// Photoelectrons per joule: QE / (h c / λ).
-    pe_per_j: f64,
-    /// Dark electrons in this gate (before gain).
-    dark_e: f64,
-    gain: f64,
-    /// Gamma shape per primary electron, 1/(F − 1); 0 when F = 1 (noiseless gain).
-    shape_per_e: f64,
-    /// Gamma scale, G·(F − 1).
-    gamma_scale: f64,
-    full_well_e: f64,
-    read_noise_e: f64,
-    counts_per_e: f64,
-    noise: bool,
-    seed: u64,
-    adc_max: u32,
-    adc_bits: u32,
-    /// Mean primary electrons from which the Gaussian approximation applies (∞: never).
-    gauss_min_e: f64,
-    excess_noise_factor: f64,
-}
-
-impl DetectorModel {
-    fn new(d: &DetectorConfig, optics: &OpticalParams, gate_open_s: f64, noise_model: NoiseModel) -> Self {
-        let fm1 = d.excess_noise_factor - 1.0;
-        DetectorModel {
-            pe_per_j: d.quantum_efficiency / optics.photon_energy_j(),
-            dark_e: d.dark_current_e_per_s * gate_open_s,
-            gain: d.gain,
-            shape_per_e: if fm1 > 0.0 { 1.0 / fm1 } else { 0.0 },
-            gamma_scale: d.gain * fm1,
-            full_well_e: d.full_well_e,
-            read_noise_e: d.read_noise_e,
-            counts_per_e: 1.0 / d.conversion_e_per_count,
-            noise: d.noise,
-            seed: d.seed,
-            adc_max: d.adc_max(),
-            adc_bits: d.adc_bits,
-            gauss_min_e: match noise_model {
-                NoiseModel::Exact => f64::INFINITY,
-                NoiseModel::Gaussian { min_mean_e } => min_mean_e,
-            },
-            excess_noise_factor: d.excess_noise_factor,
-        }
-    }
-
-    /// Energies (J) of one row → detector counts (f64, before quantization), in place.
-    #[inline]
-    fn apply(&self, row_vals: &mut [f64], frame_id: u64, row: u64) {
-        if !self.noise {
-            for v in row_vals.iter_mut() {
-                let e = self.gain * (*v * self.pe_per_j + self.dark_e);
-                *v = if e < self.full_well_e { e } else { self.full_well_e } * self.counts_per_e;
-            }
-            return;
-        }
-        let mut rng = RowRng::new(self.seed, frame_id, row);
-        if self.gauss_min_e.is_infinite() {
-            for v in row_vals.iter_mut() {
-                let mu = *v * self.pe_per_j + self.dark_e;
-                let e = self.exact_charge(&mut rng, mu);
-                *v = self.read_out(&mut rng, e);
-            }
-            return;
-        }
-        for v in row_vals.iter_mut() {
-            let mu = *v * self.pe_per_j + self.dark_e;
-            let e = if mu >= self.gauss_min_e {
-                let mean = self.gain * mu;
-                let var = self.gain * self.gain * self.excess_noise_factor * mu;
-                let room = self.full_well_e - mean;
-                if mean * mean > 36.0 * var && (room > 0.0 && room * room > 36.0 * var) {
-                    // Neither the clip at 0 nor the full well can act (beyond
-                    // 6σ): shot, gain and read noise as one Gaussian.
-                    let total = (var + self.read_noise_e * self.read_noise_e).sqrt();
-                    *v = (mean + total * rng.normal()) * self.counts_per_e;
-                    continue;
-                }
-                let x = mean + var.sqrt() * rng.normal();
-                if x > 0.0 {
-                    x
-                } else {
-                    0.0
-                }
-            } else {
-                self.exact_charge(&mut rng, mu)
-            };
-            *v = self.read_out(&mut rng, e);
-        }
-    }
-
-    /// Full well, read noise and conversion: electrons after the gain → counts.
-    #[inline(always)]
-    fn read_out(&self, rng: &mut RowRng, e: f64) -> f64 {
-        let mut e = if e < self.full_well_e { e } else { self.full_well_e };
-        if self.read_noise_e > 0.0 {
-            e += self.read_noise_e * rng.normal();
-        }
-        e * self.counts_per_e
-    }
-
-    /// Electrons after the gain for a mean of `mu` primary electrons:
-    /// Poisson, then a gamma-distributed multiplication.
-    #[inline]
-    fn exact_charge(&self, rng: &mut RowRng, mu: f64) -> f64 {
-        let n = rng.poisson(if mu > 0.0 { mu } else { 0.0 });
-        if n == 0.0 {
-            0.0
-        } else if self.shape_per_e > 0.0 {
-            rng.gamma(n * self.shape_per_e) * self.gamma_scale
-        } else {
-            self.gain * n
-        }
-    }
-
-    /// Counts (or J) of one row → pixel bytes.
-    #[inline]
-    fn encode(&self, format: PixelFormat, vals: &[f64], dst: &mut [u8]) {
-        let max = self.adc_max as f64;
-        #[inline(always)]
-        fn code(c: f64, max: f64) -> u32 {
-            // Written as selects (maxsd/minsd), NaN → 0.
-            let c = if c > 0.0 { c } else { 0.0 };
-            let c = if c < max { c } else { max };
-            // SAFETY: 0.5 ≤ c + 0.5 ≤ 65535.5 and not NaN, so it fits an i32.
-            unsafe { (c + 0.5).to_int_unchecked::<i32>() as u32 }
-        }
-        match format {
-            PixelFormat::Mono8 => {
-                let shift = self.adc_bits.saturating_sub(8);
-                for (o, &c) in dst.iter_mut().zip(vals) {
-                    *o = (code(c, max) >> shift) as u8;
-                }
-            }
-            PixelFormat::Mono12 | PixelFormat::Mono16 => {
-                let bits = if format == PixelFormat::Mono12 { 12 } else { 16 };
-                let shift = self.adc_bits.saturating_sub(bits);
-                for (o, &c) in dst.chunks_exact_mut(2).zip(vals) {
-                    let v = code(c, max) >> shift;
-                    o[0] = v as u8;
-                    o[1] = (v >> 8) as u8;
-                }
-            }
-            PixelFormat::Float32 => {
-                for (o, &c) in dst.chunks_exact_mut(4).zip(vals) {
-                    o.copy_from_slice(&(c as f32).to_le_bytes());
-                }
-            }
-            PixelFormat::Coord3dC16 => unreachable!("range frames are copied, not encoded"),
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn sweep_inclusive_and_rounded() {
-        let d: Vec<u64> = sweep(1000, 2000, 4, 50).unwrap().map(|g| g.delay_ps).collect();
-        assert_eq!(d, vec![1000, 1333, 1667, 2000]);
-        let d: Vec<u64> = sweep(2000, 1000, 3, 50).unwrap().map(|g| g.delay_ps).collect();
-        assert_eq!(d, vec![2000, 1500, 1000]);
-        assert_eq!(sweep(5, 5, 1, 7).unwrap().collect::<Vec<_>>(), vec![GateSpec::rect(5, 7)]);
-        assert_eq!(sweep(0, 10, 0, 1).unwrap_err(), SweepError::NoSteps);
-        assert!(sweep(0, 10, 1, 1).is_err());
-        let s = sweep(0, u64::MAX, 3, 1).unwrap();
-        assert_eq!(s.len(), 3);
-        assert_eq!(s.clone().last().unwrap().delay_ps, u64::MAX);
-        let g = sweep(0, 100, 2, 10).unwrap().with_ramps(3, 4).next().unwrap();
-        assert_eq!((g.rise_ps, g.fall_ps), (3, 4));
-    }
-
-    #[test]
-    fn detector_validation() {
-        assert!(DetectorConfig::default().validate().is_ok());
-        assert!(DetectorConfig::ideal().validate().is_ok());
-        let bad = |f: fn(&mut DetectorConfig)| {
-            let mut d = DetectorConfig::default();
-            f(&mut d);
-            d.validate().is_err()
-        };
-        assert!(bad(|d| d.quantum_efficiency = 1.5));
-        assert!(bad(|d| d.gain = 0.0));
-        assert!(bad(|d| d.excess_noise_factor = 0.9));
-        assert!(bad(|d| d.adc_bits = 17));
-        assert!(bad(|d| d.adc_bits = 0));
-        assert!(bad(|d| d.conversion_e_per_count = f64::NAN));
-        assert!(bad(|d| d.full_well_e = -1.0));
-        assert!(bad(|d| d.read_noise_e = -1.0));
-    }
 
     #[test]
     fn sensor_is_send_and_sync() {

@@ -1,0 +1,295 @@
+//! The detector chain of the virtual sensor: its parameters
+//! ([`DetectorConfig`]), the noise model, and the per-frame model that turns
+//! gated energies into counts and pixel codes (see `docs/sensor.md`).
+
+#![allow(clippy::neg_cmp_op_on_partial_ord)] // `!(x > 0.0)` is meant: it is true for NaN.
+
+use super::noise::RowRng;
+use super::{ConfigError, OpticalParams, PixelFormat};
+
+/// Detector model parameters (see `docs/sensor.md`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct DetectorConfig {
+    /// Photoelectrons per incident photon, 0…1.
+    pub quantum_efficiency: f64,
+    /// Electron multiplication gain (intensifier / APD); 1 for a plain sensor.
+    pub gain: f64,
+    /// Excess noise factor F of the gain stage (≥ 1).
+    pub excess_noise_factor: f64,
+    /// Dark electrons per second of open gate, before the gain (they are
+    /// multiplied like photoelectrons), e⁻/s per pixel.
+    pub dark_current_e_per_s: f64,
+    /// RMS read noise after the gain, e⁻.
+    pub read_noise_e: f64,
+    /// Electrons per ADC count.
+    pub conversion_e_per_count: f64,
+    /// ADC resolution, 1…16 bits; codes 0…2^bits − 1.
+    pub adc_bits: u32,
+    /// Charge capacity of a pixel after the gain, e⁻ (may be infinite).
+    pub full_well_e: f64,
+    /// When false, frames are the noise-free expected values.
+    pub noise: bool,
+    /// Noise is a deterministic function of (seed, frame id).
+    pub seed: u64,
+}
+
+impl Default for DetectorConfig {
+    /// A generic gated intensified camera (ICCD): QE 0.25, gain 200 with
+    /// F = 1.6, 12-bit ADC at 25 e⁻/count, full well 100 000 e⁻, 8 e⁻ read noise.
+    fn default() -> Self {
+        DetectorConfig {
+            quantum_efficiency: 0.25,
+            gain: 200.0,
+            excess_noise_factor: 1.6,
+            dark_current_e_per_s: 1.0e3,
+            read_noise_e: 8.0,
+            conversion_e_per_count: 25.0,
+            adc_bits: 12,
+            full_well_e: 100_000.0,
+            noise: true,
+            seed: 0,
+        }
+    }
+}
+
+impl DetectorConfig {
+    /// A perfect, noise-free counter: one count per photon, 16 bits, no saturation.
+    pub fn ideal() -> Self {
+        DetectorConfig {
+            quantum_efficiency: 1.0,
+            gain: 1.0,
+            excess_noise_factor: 1.0,
+            dark_current_e_per_s: 0.0,
+            read_noise_e: 0.0,
+            conversion_e_per_count: 1.0,
+            adc_bits: 16,
+            full_well_e: f64::INFINITY,
+            noise: false,
+            seed: 0,
+        }
+    }
+
+    /// Checks every parameter's range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let check = |field: &'static str, value: f64, ok: bool, expected: &'static str| {
+            if ok {
+                Ok(())
+            } else {
+                Err(ConfigError::Parameter { field, value, expected })
+            }
+        };
+        let q = self.quantum_efficiency;
+        check("quantum_efficiency", q, q.is_finite() && (0.0..=1.0).contains(&q), "0 ≤ QE ≤ 1")?;
+        check("gain", self.gain, self.gain.is_finite() && self.gain > 0.0, "finite and > 0")?;
+        let f = self.excess_noise_factor;
+        check("excess_noise_factor", f, f.is_finite() && f >= 1.0, "finite and ≥ 1")?;
+        let d = self.dark_current_e_per_s;
+        check("dark_current_e_per_s", d, d.is_finite() && d >= 0.0, "finite and ≥ 0")?;
+        let r = self.read_noise_e;
+        check("read_noise_e", r, r.is_finite() && r >= 0.0, "finite and ≥ 0")?;
+        let c = self.conversion_e_per_count;
+        check("conversion_e_per_count", c, c.is_finite() && c > 0.0, "finite and > 0")?;
+        check("adc_bits", self.adc_bits as f64, (1..=16).contains(&self.adc_bits), "1 to 16")?;
+        let w = self.full_well_e;
+        check("full_well_e", w, !w.is_nan() && w > 0.0, "> 0 (may be infinite)")?;
+        Ok(())
+    }
+
+    /// Largest ADC code, 2^bits − 1.
+    pub fn adc_max(&self) -> u32 {
+        (1u32 << self.adc_bits.clamp(1, 16)) - 1
+    }
+}
+
+/// How detector noise is drawn (the statistics are those of `docs/sensor.md`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum NoiseModel {
+    /// Poisson photoelectrons, gamma-distributed gain, Gaussian read noise:
+    /// exact at every signal level.
+    #[default]
+    Exact,
+    /// Exact below `min_mean_e` expected primary electrons (photo + dark) in
+    /// a pixel; from there on shot and gain noise are one Gaussian with the
+    /// model's mean G·μ and variance F·G²·μ (clipped at 0 charge). Faster for
+    /// bright pixels; the skewness (2F − 1)/√(F·μ) of the exact model is lost.
+    Gaussian { min_mean_e: f64 },
+}
+
+
+/// The detector chain with its per-frame constants.
+pub(super) struct DetectorModel {
+    /// Photoelectrons per joule: QE / (h c / λ).
+    pe_per_j: f64,
+    /// Dark electrons in this gate (before gain).
+    dark_e: f64,
+    gain: f64,
+    /// Gamma shape per primary electron, 1/(F − 1); 0 when F = 1 (noiseless gain).
+    shape_per_e: f64,
+    /// Gamma scale, G·(F − 1).
+    gamma_scale: f64,
+    full_well_e: f64,
+    read_noise_e: f64,
+    counts_per_e: f64,
+    noise: bool,
+    seed: u64,
+    adc_max: u32,
+    adc_bits: u32,
+    /// Mean primary electrons from which the Gaussian approximation applies (∞: never).
+    gauss_min_e: f64,
+    excess_noise_factor: f64,
+}
+
+impl DetectorModel {
+    pub(super) fn new(d: &DetectorConfig, optics: &OpticalParams, gate_open_s: f64, noise_model: NoiseModel) -> Self {
+        let fm1 = d.excess_noise_factor - 1.0;
+        DetectorModel {
+            pe_per_j: d.quantum_efficiency / optics.photon_energy_j(),
+            dark_e: d.dark_current_e_per_s * gate_open_s,
+            gain: d.gain,
+            shape_per_e: if fm1 > 0.0 { 1.0 / fm1 } else { 0.0 },
+            gamma_scale: d.gain * fm1,
+            full_well_e: d.full_well_e,
+            read_noise_e: d.read_noise_e,
+            counts_per_e: 1.0 / d.conversion_e_per_count,
+            noise: d.noise,
+            seed: d.seed,
+            adc_max: d.adc_max(),
+            adc_bits: d.adc_bits,
+            gauss_min_e: match noise_model {
+                NoiseModel::Exact => f64::INFINITY,
+                NoiseModel::Gaussian { min_mean_e } => min_mean_e,
+            },
+            excess_noise_factor: d.excess_noise_factor,
+        }
+    }
+
+    /// Energies (J) of one row → detector counts (f64, before quantization), in place.
+    #[inline]
+    pub(super) fn apply(&self, row_vals: &mut [f64], frame_id: u64, row: u64) {
+        if !self.noise {
+            for v in row_vals.iter_mut() {
+                let e = self.gain * (*v * self.pe_per_j + self.dark_e);
+                *v = if e < self.full_well_e { e } else { self.full_well_e } * self.counts_per_e;
+            }
+            return;
+        }
+        let mut rng = RowRng::new(self.seed, frame_id, row);
+        if self.gauss_min_e.is_infinite() {
+            for v in row_vals.iter_mut() {
+                let mu = *v * self.pe_per_j + self.dark_e;
+                let e = self.exact_charge(&mut rng, mu);
+                *v = self.read_out(&mut rng, e);
+            }
+            return;
+        }
+        for v in row_vals.iter_mut() {
+            let mu = *v * self.pe_per_j + self.dark_e;
+            let e = if mu >= self.gauss_min_e {
+                let mean = self.gain * mu;
+                let var = self.gain * self.gain * self.excess_noise_factor * mu;
+                let room = self.full_well_e - mean;
+                if mean * mean > 36.0 * var && (room > 0.0 && room * room > 36.0 * var) {
+                    // Neither the clip at 0 nor the full well can act (beyond
+                    // 6σ): shot, gain and read noise as one Gaussian.
+                    let total = (var + self.read_noise_e * self.read_noise_e).sqrt();
+                    *v = (mean + total * rng.normal()) * self.counts_per_e;
+                    continue;
+                }
+                let x = mean + var.sqrt() * rng.normal();
+                if x > 0.0 {
+                    x
+                } else {
+                    0.0
+                }
+            } else {
+                self.exact_charge(&mut rng, mu)
+            };
+            *v = self.read_out(&mut rng, e);
+        }
+    }
+
+    /// Full well, read noise and conversion: electrons after the gain → counts.
+    #[inline(always)]
+    fn read_out(&self, rng: &mut RowRng, e: f64) -> f64 {
+        let mut e = if e < self.full_well_e { e } else { self.full_well_e };
+        if self.read_noise_e > 0.0 {
+            e += self.read_noise_e * rng.normal();
+        }
+        e * self.counts_per_e
+    }
+
+    /// Electrons after the gain for a mean of `mu` primary electrons:
+    /// Poisson, then a gamma-distributed multiplication.
+    #[inline]
+    fn exact_charge(&self, rng: &mut RowRng, mu: f64) -> f64 {
+        let n = rng.poisson(if mu > 0.0 { mu } else { 0.0 });
+        if n == 0.0 {
+            0.0
+        } else if self.shape_per_e > 0.0 {
+            rng.gamma(n * self.shape_per_e) * self.gamma_scale
+        } else {
+            self.gain * n
+        }
+    }
+
+    /// Counts (or J) of one row → pixel bytes.
+    #[inline]
+    pub(super) fn encode(&self, format: PixelFormat, vals: &[f64], dst: &mut [u8]) {
+        let max = self.adc_max as f64;
+        #[inline(always)]
+        fn code(c: f64, max: f64) -> u32 {
+            // Written as selects (maxsd/minsd), NaN → 0.
+            let c = if c > 0.0 { c } else { 0.0 };
+            let c = if c < max { c } else { max };
+            // SAFETY: 0.5 ≤ c + 0.5 ≤ 65535.5 and not NaN, so it fits an i32.
+            unsafe { (c + 0.5).to_int_unchecked::<i32>() as u32 }
+        }
+        match format {
+            PixelFormat::Mono8 => {
+                let shift = self.adc_bits.saturating_sub(8);
+                for (o, &c) in dst.iter_mut().zip(vals) {
+                    *o = (code(c, max) >> shift) as u8;
+                }
+            }
+            PixelFormat::Mono12 | PixelFormat::Mono16 => {
+                let bits = if format == PixelFormat::Mono12 { 12 } else { 16 };
+                let shift = self.adc_bits.saturating_sub(bits);
+                for (o, &c) in dst.chunks_exact_mut(2).zip(vals) {
+                    let v = code(c, max) >> shift;
+                    o[0] = v as u8;
+                    o[1] = (v >> 8) as u8;
+                }
+            }
+            PixelFormat::Float32 => {
+                for (o, &c) in dst.chunks_exact_mut(4).zip(vals) {
+                    o.copy_from_slice(&(c as f32).to_le_bytes());
+                }
+            }
+            PixelFormat::Coord3dC16 => unreachable!("range frames are copied, not encoded"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn detector_validation() {
+        assert!(DetectorConfig::default().validate().is_ok());
+        assert!(DetectorConfig::ideal().validate().is_ok());
+        let bad = |f: fn(&mut DetectorConfig)| {
+            let mut d = DetectorConfig::default();
+            f(&mut d);
+            d.validate().is_err()
+        };
+        assert!(bad(|d| d.quantum_efficiency = 1.5));
+        assert!(bad(|d| d.gain = 0.0));
+        assert!(bad(|d| d.excess_noise_factor = 0.9));
+        assert!(bad(|d| d.adc_bits = 17));
+        assert!(bad(|d| d.adc_bits = 0));
+        assert!(bad(|d| d.conversion_e_per_count = f64::NAN));
+        assert!(bad(|d| d.full_well_e = -1.0));
+        assert!(bad(|d| d.read_noise_e = -1.0));
+    }
+}
