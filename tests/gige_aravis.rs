@@ -86,6 +86,13 @@ fn aravis_discovers_configures_and_streams_the_emulator() {
     for want in ["UndGateDelay = 12000", "UndGateWidth = 3000", "ExposureTime = 10", "PixelFormat = Mono16", "Width = 64"] {
         assert!(values.contains(want), "`{want}` not read back");
     }
+    // The detector and range-encoding features (restored after: the frames below are compared).
+    run("arv-tool-0.8", &["-a", "127.0.0.1", "control", "Gain=6.5", "BlackLevel=12", "Scan3dCoordinateScale=2.5", "ComponentSelector=Range"]);
+    let values = run("arv-tool-0.8", &["-a", "127.0.0.1", "control", "Gain", "BlackLevel", "Scan3dCoordinateScale", "PixelFormat", "Scan3dInvalidDataValue"]);
+    for want in ["Gain = 6.5", "BlackLevel = 12", "Scan3dCoordinateScale = 2.5", "PixelFormat = Coord3D_C16", "Scan3dInvalidDataValue = 65535"] {
+        assert!(values.contains(want), "`{want}` not read back:\n{values}");
+    }
+    run("arv-tool-0.8", &["-a", "127.0.0.1", "control", "Gain=0", "BlackLevel=0", "Scan3dCoordinateScale=1", "PixelFormat=Mono16"]);
 
     // Streaming: free-running and software-triggered, plain UDP socket (any user).
     for (what, args) in [
@@ -122,9 +129,9 @@ fn aravis_discovers_configures_and_streams_the_emulator() {
         })
         .collect();
     assert!(results.len() >= 15, "arv-test ran {} checks:\n{report}", results.len());
-    // The one that does not apply yet: the device has no Gain (issue #15 adds it).
     let failed: Vec<&str> = results.iter().filter(|(_, s)| *s == "FAILURE").map(|(n, _)| *n).collect();
-    assert!(failed.iter().all(|n| *n == "Properties:GainAvailable"), "arv-test failures: {failed:?}");
+    assert!(failed.is_empty(), "arv-test failures: {failed:?}");
+    assert!(results.iter().any(|(n, s)| *n == "Properties:GainAvailable" && *s == "SUCCESS"), "{report}");
     println!("ARAVIS arv-test: {} checks, failed {failed:?}", results.len());
 
     // Frames through the GObject bindings, bit-identical to the sensor's.

@@ -76,8 +76,10 @@ fn within(label: &str, got: f64, want: f64, se: f64, k: f64) {
 /// Model moments in counts of primary mean `mu`: compound Poisson of gamma
 /// gains (mean G, variance (F − 1)G²) plus Gaussian read noise.
 fn model(d: &DetectorConfig, mu: f64) -> (f64, f64, f64) {
-    let (g, f, k) = (d.gain, d.excess_noise_factor, 1.0 / d.conversion_e_per_count);
-    let mean = g * mu * k;
+    // Counts per electron: 10^(dB/20) / conversion (the analog gain acts
+    // on the read noise too); the black level only shifts the mean.
+    let (g, f, k) = (d.gain, d.excess_noise_factor, 10f64.powf(d.analog_gain_db / 20.0) / d.conversion_e_per_count);
+    let mean = g * mu * k + d.black_level_counts;
     let var = (f * g * g * mu + d.read_noise_e * d.read_noise_e) * k * k;
     // κ3 of a compound Poisson = μ E[Y³], E[Y³] = G³ F (2F − 1) for the gamma gain.
     let k3 = mu * g.powi(3) * f * (2.0 * f - 1.0) * k.powi(3);
@@ -108,11 +110,14 @@ fn check_statistics(label: &str, det: DetectorConfig, photons: f64, noise_model:
 fn iccd() -> DetectorConfig {
     DetectorConfig {
         quantum_efficiency: 0.5,
+        neutral_density_od: 0.0,
         gain: 100.0,
         excess_noise_factor: 1.6,
         dark_current_e_per_s: 0.0,
         read_noise_e: 30.0,
         conversion_e_per_count: 5.0,
+        analog_gain_db: 0.0,
+        black_level_counts: 0.0,
         adc_bits: 16,
         full_well_e: f64::INFINITY,
         noise: true,
@@ -152,6 +157,19 @@ fn statistics_dark_current_only() {
     // No light: μ = 2e9 e/s × 3 ns = 6 dark electrons, amplified like photoelectrons.
     let det = DetectorConfig { dark_current_e_per_s: 2e9, ..iccd() };
     check_statistics("dark μ=6", det, 0.0, NoiseModel::Exact, true);
+}
+
+#[test]
+fn statistics_with_analog_gain_and_black_level() {
+    // +9.5 dB in front of the converter (×2.985 on signal and read noise),
+    // 300 counts of black level; μ = 50 as in the ICCD case.
+    let det = DetectorConfig { analog_gain_db: 9.5, black_level_counts: 300.0, ..iccd() };
+    check_statistics("ICCD +9.5 dB, black 300", det, 100.0, NoiseModel::Exact, true);
+    check_statistics("Gaussian +9.5 dB, black 300", det_gauss(), 800.0, NoiseModel::Gaussian { min_mean_e: 100.0 }, false);
+}
+
+fn det_gauss() -> DetectorConfig {
+    DetectorConfig { analog_gain_db: 9.5, black_level_counts: 300.0, ..iccd() }
 }
 
 #[test]

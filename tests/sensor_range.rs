@@ -127,6 +127,12 @@ fn ranges_beyond_the_code_range_and_scale() {
     }
     let mut s = Sensor::from_cube(&cube, w, h, tb, optics(1.0, 20e-9), DetectorConfig::ideal()).unwrap();
     let r = |k: f64| 0.5 * C_VACUUM_M_PER_S * ((k + 0.5) * 1e-9 - 20e-9);
+    // The window reaches 87 m: the default scale is 2 mm, so 75 m fits.
+    assert_eq!(s.range_config().scale_mm, 2.0);
+    assert_eq!(s.range_mm()[0], (r(100.0) * 1000.0 / 2.0).round() as u16);
+    assert_eq!(s.range_mm()[1], (r(500.0) * 1000.0 / 2.0).round() as u16);
+    // At 1 mm per code it does not.
+    s.set_range_config(RangeConfig { scale_mm: 1.0, ..RangeConfig::default() }).unwrap();
     assert_eq!(s.range_mm()[0], (r(100.0) * 1000.0).round() as u16);
     assert_eq!(s.range_mm()[1], RANGE_INVALID_MM, "75 m does not fit in 1 mm codes");
     assert_eq!(s.range_mm()[2], RANGE_INVALID_MM, "before the pulse: negative range");

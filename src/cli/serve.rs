@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use undique::client::Client;
 use undique::scene::{self, Scene};
-use undique::sensor::{DetectorConfig, GateSpec, Sensor};
+use undique::sensor::{DetectorConfig, GateSpec, Percentile, Sensor};
 use undique::server::harness::{spawn_loopback, spawn_pty};
 use undique::server::rig::spec::{self, LinkSpec, RigFile};
 use undique::server::rig::{Rig, RigConfig};
@@ -58,6 +58,12 @@ pub struct ServeArgs {
     /// The ideal detector (one count per photon, 16 bits, no noise) instead of the default ICCD.
     #[arg(long)]
     ideal: bool,
+
+    /// Power-up gain of the gain stage (UndIntensifierGain) for every scene,
+    /// instead of the one chosen per scene so that the default gate's
+    /// 99th-percentile pixel sits at 70 % of full scale.
+    #[arg(long, value_name = "G", conflicts_with = "ideal")]
+    intensifier_gain: Option<f64>,
 
     /// Device serial number reported by DeviceSerialNumber.
     #[arg(long, default_value = "UQ-0001")]
@@ -168,6 +174,56 @@ fn build_source(scene: &Scene, photons: u64, seed: u64, cache: Option<&PathBuf>,
     Ok(SensorSource::new(scene, sensor))
 }
 
+/// Fraction of full scale the chosen gain puts the default gate's
+/// 99th-percentile pixel at: bright enough to use the converter, with room
+/// for the brighter 1 % and for noise.
+const AUTO_GAIN_TARGET: f64 = 0.7;
+
+/// Sets the scene's power-up UndIntensifierGain, the given one or the one
+/// [`Sensor::choose_gain`] finds, and says which on stderr.
+fn set_power_up_gain(source: &mut SensorSource, fixed: Option<f64>) -> Result<(), ExitCode> {
+    let f = undique::protocol::table().by_name("UndIntensifierGain").expect("UndIntensifierGain in the feature table");
+    let (lo, hi) = f.float_range();
+    let name = source.name().to_string();
+    if let Some(g) = fixed {
+        if !(lo..=hi).contains(&g) {
+            eprintln!("error: --intensifier-gain {g} is outside {lo}..={hi} (UndIntensifierGain)");
+            return Err(ExitCode::from(2));
+        }
+        let mut c = source.sensor.controls();
+        c.detector.intensifier_gain = g;
+        source.sensor.set_controls(&c).map_err(|e| {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        })?;
+        eprintln!("scene {name}: UndIntensifierGain {g} (--intensifier-gain)");
+        return Ok(());
+    }
+    let choice = source.sensor.choose_gain(AUTO_GAIN_TARGET, lo..=hi);
+    let pct = 100.0 * choice.fraction_of_full_scale;
+    let g = choice.gain;
+    let gate = source.sensor.default_gate();
+    let gate = format!("{} ns + {} ns", gate.delay_ps as f64 / 1000.0, gate.width_ps as f64 / 1000.0);
+    let how = match choice.by {
+        Percentile::P99 => format!("its 99th-percentile pixel in the default gate ({gate}) sits at {pct:.0} % of full scale"),
+        Percentile::Brightest => format!("fewer than 1 % of its pixels see light in the default gate ({gate}); the brightest sits at {pct:.0} % of full scale"),
+        Percentile::NoLight => format!("no pixel sees light in the default gate ({gate}); the gain is left at the detector's"),
+    };
+    let clamp = if choice.clamped && choice.by != Percentile::NoLight { " (the target is out of reach of the gain and filter)" } else { "" };
+    let nd = if choice.neutral_density_od > 0.0 { format!(", UndNeutralDensity {:.2}", choice.neutral_density_od) } else { String::new() };
+    eprintln!("scene {name}: UndIntensifierGain {}{nd}: {how}{clamp}", fmt_sig(g));
+    Ok(())
+}
+
+/// `x` to 4 significant digits, without float noise (12.35, 0.01235, 1235).
+fn fmt_sig(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return x.to_string();
+    }
+    let digits = (3 - x.abs().log10().floor() as i32).max(0) as usize;
+    format!("{x:.digits$}")
+}
+
 pub fn run_serve(args: ServeArgs) -> ExitCode {
     match serve(args) {
         Ok(()) => ExitCode::SUCCESS,
@@ -186,7 +242,11 @@ fn serve(args: ServeArgs) -> Result<(), ExitCode> {
     paths.extend(args.also.iter().cloned().map(Some));
     for p in &paths {
         let scene = load_scene(p)?;
-        sources.push(Box::new(build_source(&scene, args.photons, args.seed, args.cache_dir.as_ref(), detector.clone())?));
+        let mut source = build_source(&scene, args.photons, args.seed, args.cache_dir.as_ref(), detector.clone())?;
+        if !args.ideal {
+            set_power_up_gain(&mut source, args.intensifier_gain)?;
+        }
+        sources.push(Box::new(source));
     }
     let mut cfg = ServerConfig { serial: args.serial.clone(), ..ServerConfig::default() };
     let fail = |e: &dyn std::fmt::Display| {

@@ -12,6 +12,10 @@ use super::{ConfigError, OpticalParams, PixelFormat};
 pub struct DetectorConfig {
     /// Photoelectrons per incident photon, 0…1.
     pub quantum_efficiency: f64,
+    /// Optical density of a neutral-density filter in front of the lens
+    /// (transmission 10^−OD): how a bright scene is brought into range
+    /// without an unphysical gain below 1.
+    pub neutral_density_od: f64,
     /// Electron multiplication gain (intensifier / APD); 1 for a plain sensor.
     pub gain: f64,
     /// Excess noise factor F of the gain stage (≥ 1).
@@ -21,8 +25,15 @@ pub struct DetectorConfig {
     pub dark_current_e_per_s: f64,
     /// RMS read noise after the gain, e⁻.
     pub read_noise_e: f64,
-    /// Electrons per ADC count.
+    /// Electrons per ADC count at 0 dB of analog gain.
     pub conversion_e_per_count: f64,
+    /// Analog gain in front of the converter, dB (SFNC `Gain`): the counts
+    /// of a charge are charge / conversion × 10^(dB/20). It acts after the
+    /// full well and on the read noise, as a video amplifier does.
+    pub analog_gain_db: f64,
+    /// Offset added to every pixel before quantization, counts (SFNC
+    /// `BlackLevel`); it keeps read noise on a dark pixel from clipping at 0.
+    pub black_level_counts: f64,
     /// ADC resolution, 1…16 bits; codes 0…2^bits − 1.
     pub adc_bits: u32,
     /// Charge capacity of a pixel after the gain, e⁻ (may be infinite).
@@ -39,11 +50,14 @@ impl Default for DetectorConfig {
     fn default() -> Self {
         DetectorConfig {
             quantum_efficiency: 0.25,
+            neutral_density_od: 0.0,
             gain: 200.0,
             excess_noise_factor: 1.6,
             dark_current_e_per_s: 1.0e3,
             read_noise_e: 8.0,
             conversion_e_per_count: 25.0,
+            analog_gain_db: 0.0,
+            black_level_counts: 0.0,
             adc_bits: 12,
             full_well_e: 100_000.0,
             noise: true,
@@ -57,11 +71,14 @@ impl DetectorConfig {
     pub fn ideal() -> Self {
         DetectorConfig {
             quantum_efficiency: 1.0,
+            neutral_density_od: 0.0,
             gain: 1.0,
             excess_noise_factor: 1.0,
             dark_current_e_per_s: 0.0,
             read_noise_e: 0.0,
             conversion_e_per_count: 1.0,
+            analog_gain_db: 0.0,
+            black_level_counts: 0.0,
             adc_bits: 16,
             full_well_e: f64::INFINITY,
             noise: false,
@@ -90,6 +107,12 @@ impl DetectorConfig {
         let c = self.conversion_e_per_count;
         check("conversion_e_per_count", c, c.is_finite() && c > 0.0, "finite and > 0")?;
         check("adc_bits", self.adc_bits as f64, (1..=16).contains(&self.adc_bits), "1 to 16")?;
+        let nd = self.neutral_density_od;
+        check("neutral_density_od", nd, (0.0..=20.0).contains(&nd), "0 to 20")?;
+        let a = self.analog_gain_db;
+        check("analog_gain_db", a, (-60.0..=60.0).contains(&a), "-60 dB to 60 dB")?;
+        let b = self.black_level_counts;
+        check("black_level_counts", b, (0.0..=self.adc_max() as f64).contains(&b), "0 to the largest ADC code")?;
         let w = self.full_well_e;
         check("full_well_e", w, !w.is_nan() && w > 0.0, "> 0 (may be infinite)")?;
         Ok(())
@@ -99,6 +122,64 @@ impl DetectorConfig {
     pub fn adc_max(&self) -> u32 {
         (1u32 << self.adc_bits.clamp(1, 16)) - 1
     }
+
+    /// Photoelectrons per joule at the lens: QE · 10^−OD / (h c / λ).
+    pub fn photoelectrons_per_j(&self, optics: &OpticalParams) -> f64 {
+        let t = if self.neutral_density_od == 0.0 { 1.0 } else { 10f64.powf(-self.neutral_density_od) };
+        self.quantum_efficiency * t / optics.photon_energy_j()
+    }
+
+    /// Counts per electron after the gain: 10^(dB/20) / conversion.
+    pub fn counts_per_e(&self) -> f64 {
+        if self.analog_gain_db == 0.0 {
+            1.0 / self.conversion_e_per_count
+        } else {
+            10f64.powf(self.analog_gain_db / 20.0) / self.conversion_e_per_count
+        }
+    }
+
+    /// The settings a host can change on the wire, read from this config.
+    pub fn controls(&self) -> DetectorControls {
+        DetectorControls {
+            gain_db: self.analog_gain_db,
+            black_level_counts: self.black_level_counts,
+            intensifier_gain: self.gain,
+            neutral_density_od: self.neutral_density_od,
+            adc_bits: self.adc_bits,
+            full_well_e: self.full_well_e,
+            noise: self.noise,
+        }
+    }
+
+    /// This config with the host's settings applied (validate it after).
+    pub fn with_controls(&self, c: &DetectorControls) -> DetectorConfig {
+        DetectorConfig {
+            analog_gain_db: c.gain_db,
+            black_level_counts: c.black_level_counts,
+            gain: c.intensifier_gain,
+            neutral_density_od: c.neutral_density_od,
+            adc_bits: c.adc_bits,
+            full_well_e: c.full_well_e,
+            noise: c.noise,
+            ..self.clone()
+        }
+    }
+}
+
+
+/// The detector settings of a camera that a host changes on the wire
+/// (features `Gain`, `BlackLevel`, `UndIntensifierGain`, `UndNeutralDensity`, `UndAdcBitDepth`,
+/// `UndFullWellCapacity`, `UndNoiseEnable`); the rest of [`DetectorConfig`]
+/// is the hardware and stays as the scene was loaded.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DetectorControls {
+    pub gain_db: f64,
+    pub black_level_counts: f64,
+    pub intensifier_gain: f64,
+    pub neutral_density_od: f64,
+    pub adc_bits: u32,
+    pub full_well_e: f64,
+    pub noise: bool,
 }
 
 /// How detector noise is drawn (the statistics are those of `docs/sensor.md`).
@@ -130,6 +211,7 @@ pub(super) struct DetectorModel {
     full_well_e: f64,
     read_noise_e: f64,
     counts_per_e: f64,
+    black_level_counts: f64,
     noise: bool,
     seed: u64,
     adc_max: u32,
@@ -143,14 +225,15 @@ impl DetectorModel {
     pub(super) fn new(d: &DetectorConfig, optics: &OpticalParams, gate_open_s: f64, noise_model: NoiseModel) -> Self {
         let fm1 = d.excess_noise_factor - 1.0;
         DetectorModel {
-            pe_per_j: d.quantum_efficiency / optics.photon_energy_j(),
+            pe_per_j: d.photoelectrons_per_j(optics),
             dark_e: d.dark_current_e_per_s * gate_open_s,
             gain: d.gain,
             shape_per_e: if fm1 > 0.0 { 1.0 / fm1 } else { 0.0 },
             gamma_scale: d.gain * fm1,
             full_well_e: d.full_well_e,
             read_noise_e: d.read_noise_e,
-            counts_per_e: 1.0 / d.conversion_e_per_count,
+            counts_per_e: d.counts_per_e(),
+            black_level_counts: d.black_level_counts,
             noise: d.noise,
             seed: d.seed,
             adc_max: d.adc_max(),
@@ -169,7 +252,7 @@ impl DetectorModel {
         if !self.noise {
             for v in row_vals.iter_mut() {
                 let e = self.gain * (*v * self.pe_per_j + self.dark_e);
-                *v = if e < self.full_well_e { e } else { self.full_well_e } * self.counts_per_e;
+                *v = if e < self.full_well_e { e } else { self.full_well_e } * self.counts_per_e + self.black_level_counts;
             }
             return;
         }
@@ -192,7 +275,7 @@ impl DetectorModel {
                     // Neither the clip at 0 nor the full well can act (beyond
                     // 6σ): shot, gain and read noise as one Gaussian.
                     let total = (var + self.read_noise_e * self.read_noise_e).sqrt();
-                    *v = (mean + total * rng.normal()) * self.counts_per_e;
+                    *v = (mean + total * rng.normal()) * self.counts_per_e + self.black_level_counts;
                     continue;
                 }
                 let x = mean + var.sqrt() * rng.normal();
@@ -215,7 +298,7 @@ impl DetectorModel {
         if self.read_noise_e > 0.0 {
             e += self.read_noise_e * rng.normal();
         }
-        e * self.counts_per_e
+        e * self.counts_per_e + self.black_level_counts
     }
 
     /// Electrons after the gain for a mean of `mu` primary electrons:

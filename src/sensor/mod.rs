@@ -42,7 +42,7 @@ pub mod synthetic;
 
 pub use cache::{load_or_render, load_or_render_report, CacheError, CacheOutcome};
 pub use library::{LibraryError, LoadedScene, SceneLibrary};
-pub use detector::{DetectorConfig, NoiseModel};
+pub use detector::{DetectorConfig, DetectorControls, NoiseModel};
 pub use range::{RangeConfig, RangeMethod};
 pub use sweep::{sweep, GateSweep, SweepError};
 
@@ -141,13 +141,50 @@ impl OpticalParams {
     }
 }
 
+/// What a host sets on the wire besides the gate and the analyzer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SensorControls {
+    pub detector: DetectorControls,
+    /// Millimetres per code of the range image (Scan3dCoordinateScale).
+    pub range_scale_mm: f64,
+    /// Range of code 0, mm (Scan3dCoordinateOffset).
+    pub range_offset_mm: f64,
+}
+
+/// The pixel a chosen gain was set by.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Percentile {
+    /// The 99th-percentile pixel.
+    P99,
+    /// Fewer than 1 % of the pixels see light: the brightest.
+    Brightest,
+    /// No pixel sees light in the default gate: the gain was left alone.
+    NoLight,
+}
+
+/// The outcome of [`Sensor::choose_gain`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GainChoice {
+    pub gain: f64,
+    pub neutral_density_od: f64,
+    /// Where that pixel sits, noise-free, as a fraction of full scale.
+    pub fraction_of_full_scale: f64,
+    pub by: Percentile,
+    /// The target could not be met within the allowed gain and filter.
+    pub clamped: bool,
+}
+
+/// Densest neutral-density filter the gain choice uses (and a host may set).
+pub const NEUTRAL_DENSITY_MAX_OD: f64 = 12.0;
+
 /// Planck constant, J·s (exact, SI 2019).
 pub const PLANCK_J_S: f64 = 6.626_070_15e-34;
 
 /// What `Float32` frames carry.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Float32Units {
-    /// Detector counts before quantization (noise, gain and full well applied;
+    /// Detector counts before quantization (noise, gains, full well and
+    /// black level applied;
     /// no rounding, no ADC clipping: read noise can make values negative).
     #[default]
     Counts,
@@ -250,7 +287,10 @@ impl Sensor {
         }
         let planes = build_planes(cube, pixels, bins);
         let rows_per_block = (BLOCK_PIXELS / width).max(1);
-        let range_config = RangeConfig::default();
+        let v = crate::scene::C_VACUUM_M_PER_S / optics.refractive_index;
+        let window_end_s = time_bins.start_s + bins as f64 * time_bins.bin_width_s;
+        let max_range_m = 0.5 * v * (window_end_s - optics.pulse_center_s);
+        let range_config = RangeConfig { scale_mm: range::scale_for_max_range(max_range_m), ..RangeConfig::default() };
         let range = range::compute(&planes, pixels, &time_bins, &optics, &detector, &range_config);
         noise::warm_up();
         Ok(Sensor {
@@ -337,6 +377,11 @@ impl Sensor {
 
     pub fn default_analyzer(&self) -> Analyzer {
         self.default_analyzer
+    }
+
+    /// Sets the gate that [`Sensor::choose_gain`] and hosts start from.
+    pub fn set_default_gate(&mut self, gate: GateSpec) {
+        self.default_gate = gate;
     }
 
     /// Bytes held by the precomputed cumulative sums.
@@ -461,6 +506,73 @@ impl Sensor {
 
     pub fn range_config(&self) -> &RangeConfig {
         &self.range_config
+    }
+
+    /// The settings a host changes on the wire: detector and range encoding.
+    pub fn controls(&self) -> SensorControls {
+        SensorControls {
+            detector: self.detector.controls(),
+            range_scale_mm: self.range_config.scale_mm,
+            range_offset_mm: self.range_config.offset_mm,
+        }
+    }
+
+    /// Applies a host's settings: O(pixels) at most (a new range encoding),
+    /// nothing that a frame pays for. On error nothing changes.
+    pub fn set_controls(&mut self, c: &SensorControls) -> Result<(), ConfigError> {
+        let detector = self.detector.with_controls(&c.detector);
+        detector.validate()?;
+        let range_config = RangeConfig { scale_mm: c.range_scale_mm, offset_mm: c.range_offset_mm, ..self.range_config };
+        range_config.validate()?;
+        self.detector = detector;
+        if range_config != self.range_config {
+            self.range_config = range_config;
+            range::encode(&self.range.m, &self.range_config, &mut self.range.mm);
+        }
+        Ok(())
+    }
+
+    /// Sets the gain of the gain stage (`UndIntensifierGain`) so that the
+    /// 99th-percentile pixel of the default gate, through the default
+    /// analyzer and without noise, sits at `target` × full scale (full scale:
+    /// the largest code above the black level, or the full well if that
+    /// comes first). The gain stays inside `allowed`; when even its lowest
+    /// value is too bright, a neutral-density filter (`UndNeutralDensity`)
+    /// takes the rest. Not a real-time path.
+    pub fn choose_gain(&mut self, target: f64, allowed: std::ops::RangeInclusive<f64>) -> GainChoice {
+        let gate = self.default_gate;
+        let mut e = vec![0.0; self.width * self.height];
+        self.gated_energy(&gate, &self.default_analyzer, &mut e).expect("one energy per pixel");
+        e.sort_by(f64::total_cmp);
+        let p99 = e[((e.len() - 1) as f64 * 0.99).round() as usize];
+        let (reference_j, by) = if p99 > 0.0 { (p99, Percentile::P99) } else { (e[e.len() - 1], Percentile::Brightest) };
+        let d = &mut self.detector;
+        if !(reference_j > 0.0) {
+            return GainChoice { gain: d.gain, neutral_density_od: d.neutral_density_od, fraction_of_full_scale: 0.0, by: Percentile::NoLight, clamped: false };
+        }
+        d.neutral_density_od = 0.0;
+        let dark_e = d.dark_current_e_per_s * gate.integral_s();
+        let mu = |d: &DetectorConfig| reference_j * d.photoelectrons_per_j(&self.optics) + dark_e;
+        let cpe = d.counts_per_e();
+        let full_scale_counts = (d.adc_max() as f64 - d.black_level_counts).min(d.full_well_e * cpe);
+        let wanted = target * full_scale_counts / (mu(d) * cpe);
+        let (lo, hi) = (*allowed.start(), *allowed.end());
+        d.gain = wanted.clamp(lo, hi);
+        if wanted < lo {
+            // Transmission T with lo · (T·μ_light + μ_dark) = wanted · μ.
+            let light_e = mu(d) - dark_e;
+            let t = (wanted * mu(d) / lo - dark_e) / light_e;
+            d.neutral_density_od = if t > 0.0 { (-t.log10()).clamp(0.0, NEUTRAL_DENSITY_MAX_OD) } else { NEUTRAL_DENSITY_MAX_OD };
+        }
+        let counts = (d.gain * mu(d)).min(d.full_well_e) * cpe;
+        let fraction = counts / full_scale_counts;
+        GainChoice {
+            gain: d.gain,
+            neutral_density_od: d.neutral_density_od,
+            fraction_of_full_scale: fraction,
+            by,
+            clamped: (fraction - target).abs() > 1e-6 * target,
+        }
     }
 
     /// Recomputes the range image with new settings (O(pixels × bins); not real time).

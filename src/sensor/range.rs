@@ -14,7 +14,10 @@
 //!    of the pulse centroid, in mm, encoded as
 //!    `round((range_mm − offset_mm) / scale_mm)`; codes outside 0…65534
 //!    (negative ranges, ranges beyond 65.534 m at 1 mm/LSB) are invalid,
-//!    `RANGE_INVALID_MM` = 0xFFFF.
+//!    `RANGE_INVALID_MM` = 0xFFFF. The sensor's default scale is the
+//!    smallest of 1, 2, 5, 10, … mm that holds the whole time window
+//!    ([`scale_for_max_range`]), so no return in the cube is lost to the
+//!    encoding.
 //!
 //! The intensity of a valid pixel is the energy of those (up to) three bins, J.
 
@@ -147,12 +150,33 @@ pub fn compute(
         }
         let t = tb.start_s + st / sw * tb.bin_width_s;
         let range_m = 0.5 * v * (t - optics.pulse_center_s);
-        let code = ((range_m * 1000.0 - cfg.offset_mm) / cfg.scale_mm).round();
         out.intensity_j[p] = sw;
         out.m[p] = range_m;
-        if range_m >= 0.0 && (0.0..(RANGE_INVALID_MM as f64)).contains(&code) {
-            out.mm[p] = code as u16;
-        }
     }
+    encode(&out.m, cfg, &mut out.mm);
     out
+}
+
+/// Range codes of `range_m` (NaN: no return) with the scale and offset of
+/// `cfg`: O(pixels), so a host can change the encoding at any time.
+pub fn encode(range_m: &[f64], cfg: &RangeConfig, codes: &mut [u16]) {
+    for (c, &r) in codes.iter_mut().zip(range_m) {
+        let code = ((r * 1000.0 - cfg.offset_mm) / cfg.scale_mm).round();
+        *c = if r >= 0.0 && (0.0..(RANGE_INVALID_MM as f64)).contains(&code) { code as u16 } else { RANGE_INVALID_MM };
+    }
+}
+
+/// The smallest scale of the 1-2-5 series, mm per code, whose codes 0…65534
+/// hold every range up to `max_range_m` (1 mm up to 65.534 m).
+pub fn scale_for_max_range(max_range_m: f64) -> f64 {
+    let need = max_range_m * 1000.0 / (RANGE_INVALID_MM as f64 - 1.0);
+    let mut decade = 1.0;
+    loop {
+        for step in [1.0, 2.0, 5.0] {
+            if step * decade >= need || decade >= 1e9 {
+                return step * decade;
+            }
+        }
+        decade *= 10.0;
+    }
 }

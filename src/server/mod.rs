@@ -605,6 +605,9 @@ impl Core {
         if let Some(v) = self.settings.read(key) {
             return v;
         }
+        if let Some(v) = state::read_control(&self.source().controls(), key) {
+            return v;
+        }
         let s = &self.stats;
         let int = |v: u64| Value::Integer(v.min(i64::MAX as u64) as i64);
         match key {
@@ -617,6 +620,8 @@ impl Core {
             Key::Height | Key::SensorHeight => int(self.source().height() as u64),
             Key::PayloadSize => int(self.source().payload_len(self.settings.pixel_format) as u64),
             Key::AcquisitionStatus => Value::Boolean(self.acq.active),
+            Key::Scan3dInvalidDataFlag => Value::Boolean(true),
+            Key::Scan3dInvalidDataValue => Value::Float(crate::sensor::RANGE_INVALID_MM as f64),
             Key::TimestampLatchValue => int(self.latch_ns),
             Key::ChunkFrameID => int(self.last_frame.0),
             Key::ChunkTimestamp => int(self.last_frame.1),
@@ -700,6 +705,16 @@ impl Core {
                         _ => ErrorCode::OutOfRange,
                     };
                     return self.error(out, origin, seq, code, id, &e.to_string());
+                }
+                if key.is_sensor_control() {
+                    let scene = self.settings.scene;
+                    let applied = state::write_control(&self.sources[scene].controls(), key, &value)
+                        .and_then(|c| self.sources[scene].set_controls(&c).map_err(|m| (ErrorCode::OutOfRange, m)));
+                    if let Err((code, m)) = applied {
+                        return self.error(out, origin, seq, code, id, &m);
+                    }
+                    let value = self.read(key);
+                    return out.reply(origin, &Message::WriteAck { id, value }, seq);
                 }
                 let scenes = self.sources.len();
                 if let Err((code, m)) = self.settings.write(key, f, &value, self.acq.active, scenes) {

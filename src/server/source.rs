@@ -4,7 +4,7 @@
 //! protocol that do not need a rendered scene).
 
 use crate::scene::{Analyzer, Scene};
-use crate::sensor::{GateSpec, PixelFormat, Sensor, SensorError};
+use crate::sensor::{DetectorConfig, GateSpec, PixelFormat, Sensor, SensorControls, SensorError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SourceError {
@@ -28,6 +28,10 @@ pub trait FrameSource: Send {
     fn default_gate(&self) -> Option<GateSpec> {
         None
     }
+    /// The detector settings and range encoding a host reads and writes.
+    fn controls(&self) -> SensorControls;
+    /// Applies a host's settings (never per frame); on error nothing changes.
+    fn set_controls(&mut self, controls: &SensorControls) -> Result<(), String>;
     /// Writes the frame for `gate` into `out` (exactly `payload_len(format)` bytes), without allocating.
     fn render_frame(
         &mut self,
@@ -77,6 +81,12 @@ impl FrameSource for SensorSource {
     fn default_gate(&self) -> Option<GateSpec> {
         Some(self.sensor.default_gate()).filter(|g| g.width_ps > 0)
     }
+    fn controls(&self) -> SensorControls {
+        self.sensor.controls()
+    }
+    fn set_controls(&mut self, controls: &SensorControls) -> Result<(), String> {
+        self.sensor.set_controls(controls).map_err(|e| e.to_string())
+    }
     fn render_frame(
         &mut self,
         gate: &GateSpec,
@@ -92,16 +102,19 @@ impl FrameSource for SensorSource {
 /// Synthetic frames: pixel (x, y) of gate (delay d ps, width w ps, rise r,
 /// fall f) has the value `v = d / 1000 + 3·(w / 1000) + r + f + 7x + 13y`
 /// (wrapping), written in the requested format (Mono8: low byte; Mono12:
-/// low 12 bits; Float32: `v as f32`; Coord3D_C16: as Mono16).
+/// low 12 bits; Float32: `v as f32`; Coord3D_C16: as Mono16). Detector
+/// settings are kept and read back but change no pixel.
 pub struct TestPattern {
     pub width: usize,
     pub height: usize,
     pub name: String,
+    controls: SensorControls,
 }
 
 impl TestPattern {
     pub fn new(width: usize, height: usize) -> Self {
-        TestPattern { width, height, name: format!("test pattern {width}x{height}") }
+        let controls = SensorControls { detector: DetectorConfig::default().controls(), range_scale_mm: 1.0, range_offset_mm: 0.0 };
+        TestPattern { width, height, name: format!("test pattern {width}x{height}"), controls }
     }
 
     pub fn value(gate: &GateSpec, x: usize, y: usize) -> u32 {
@@ -126,6 +139,13 @@ impl FrameSource for TestPattern {
     }
     fn default_analyzer(&self) -> Analyzer {
         Analyzer::default()
+    }
+    fn controls(&self) -> SensorControls {
+        self.controls
+    }
+    fn set_controls(&mut self, controls: &SensorControls) -> Result<(), String> {
+        self.controls = *controls;
+        Ok(())
     }
     fn render_frame(
         &mut self,

@@ -5,7 +5,7 @@
 use crate::protocol::features::{table, Feature, FeatureType};
 use crate::protocol::{pixel_format_code, pixel_format_from_code, ErrorCode, Value};
 use crate::scene::{Analyzer, Polarizer, Retarder};
-use crate::sensor::{GateSpec, PixelFormat};
+use crate::sensor::{GateSpec, PixelFormat, SensorControls};
 
 macro_rules! keys {
     ($($k:ident),* $(,)?) => {
@@ -27,6 +27,8 @@ macro_rules! keys {
 keys!(
     DeviceVendorName, DeviceModelName, DeviceSerialNumber, DeviceFirmwareVersion, DeviceTemperature,
     Width, Height, PixelFormat, PayloadSize, SensorWidth, SensorHeight,
+    GainSelector, Gain, BlackLevel, ComponentSelector, Scan3dDistanceUnit, Scan3dCoordinateSelector,
+    Scan3dCoordinateScale, Scan3dCoordinateOffset, Scan3dInvalidDataFlag, Scan3dInvalidDataValue,
     AcquisitionMode, AcquisitionStart, AcquisitionStop, AcquisitionFrameRate, AcquisitionFrameCount, AcquisitionStatus,
     TriggerSelector, TriggerMode, TriggerSource, TriggerSoftware,
     ExposureTime, TimestampLatch, TimestampLatchValue, TimestampReset, ChunkFrameID, ChunkTimestamp,
@@ -34,10 +36,81 @@ keys!(
     UndGateSweepEnable, UndGateSweepFirstDelay, UndGateSweepLastDelay, UndGateSweepSteps, UndGateSweepIndex,
     UndAnalyzerPolarizerEnable, UndAnalyzerPolarizerAngle, UndAnalyzerRetarderEnable, UndAnalyzerRetarderAngle,
     UndAnalyzerRetardance,
+    UndIntensifierGain, UndNeutralDensity, UndAdcBitDepth, UndFullWellCapacity, UndNoiseEnable,
     UndSceneSelector, UndSceneCount, UndSceneName,
     UndFramesSent, UndOvertriggerCount, UndFramesDroppedCount, UndRxFramesDropped, UndRxBytesDropped, UndRxSequenceGaps,
     UndFramesLostOnLinkCount,
 );
+
+impl Key {
+    /// Features held by the frame source: the selected scene's detector
+    /// settings and range encoding (each scene powers up with its own).
+    pub fn is_sensor_control(self) -> bool {
+        matches!(
+            self,
+            Key::Gain
+                | Key::BlackLevel
+                | Key::UndIntensifierGain
+                | Key::UndNeutralDensity
+                | Key::UndAdcBitDepth
+                | Key::UndFullWellCapacity
+                | Key::UndNoiseEnable
+                | Key::Scan3dCoordinateScale
+                | Key::Scan3dCoordinateOffset
+        )
+    }
+}
+
+/// Largest full well the wire shows; a larger (or infinite) one reads as it.
+const FULL_WELL_MAX_E: f64 = 1e12;
+
+/// Reads a sensor control (None for other keys).
+pub fn read_control(c: &SensorControls, key: Key) -> Option<Value<'static>> {
+    let d = &c.detector;
+    Some(match key {
+        Key::Gain => Value::Float(d.gain_db),
+        Key::BlackLevel => Value::Float(d.black_level_counts),
+        Key::UndIntensifierGain => Value::Float(d.intensifier_gain),
+        Key::UndNeutralDensity => Value::Float(d.neutral_density_od),
+        Key::UndAdcBitDepth => Value::Integer(d.adc_bits as i64),
+        Key::UndFullWellCapacity => Value::Float(d.full_well_e.min(FULL_WELL_MAX_E)),
+        Key::UndNoiseEnable => Value::Boolean(d.noise),
+        Key::Scan3dCoordinateScale => Value::Float(c.range_scale_mm),
+        Key::Scan3dCoordinateOffset => Value::Float(c.range_offset_mm),
+        _ => return None,
+    })
+}
+
+/// `c` with a write that passed the table's checks applied, or the refusal
+/// when it contradicts another setting.
+pub fn write_control(c: &SensorControls, key: Key, value: &Value<'_>) -> Result<SensorControls, (ErrorCode, String)> {
+    let mut n = *c;
+    let d = &mut n.detector;
+    match (key, value) {
+        (Key::Gain, Value::Float(x)) => d.gain_db = *x,
+        (Key::BlackLevel, Value::Float(x)) => d.black_level_counts = *x,
+        (Key::UndIntensifierGain, Value::Float(x)) => d.intensifier_gain = *x,
+        (Key::UndNeutralDensity, Value::Float(x)) => d.neutral_density_od = *x,
+        (Key::UndAdcBitDepth, Value::Integer(i)) => d.adc_bits = *i as u32,
+        (Key::UndFullWellCapacity, Value::Float(x)) => d.full_well_e = *x,
+        (Key::UndNoiseEnable, Value::Boolean(b)) => d.noise = *b,
+        (Key::Scan3dCoordinateScale, Value::Float(x)) => n.range_scale_mm = *x,
+        (Key::Scan3dCoordinateOffset, Value::Float(x)) => n.range_offset_mm = *x,
+        _ => return Err((ErrorCode::Internal, format!("{} is not a sensor control", key.name()))),
+    }
+    let largest = (1u64 << n.detector.adc_bits) - 1;
+    if n.detector.black_level_counts > largest as f64 {
+        let bl = n.detector.black_level_counts;
+        let bits = n.detector.adc_bits;
+        let m = if key == Key::BlackLevel {
+            format!("BlackLevel {bl} DN is above the largest code {largest} of UndAdcBitDepth {bits}")
+        } else {
+            format!("UndAdcBitDepth {bits} leaves BlackLevel {bl} DN above its largest code {largest}; lower BlackLevel first")
+        };
+        return Err((ErrorCode::OutOfRange, m));
+    }
+    Ok(n)
+}
 
 /// Feature id → key, for every id of the table (ids are small).
 pub struct KeyMap {
@@ -73,6 +146,12 @@ pub enum AcquisitionMode {
     MultiFrame = 1,
     Continuous = 2,
 }
+
+/// ComponentSelector codes (GenDC component ids).
+pub const COMPONENT_INTENSITY: u32 = 1;
+pub const COMPONENT_RANGE: u32 = 4;
+/// Scan3dCoordinateSelector's only entry: the range along the line of sight.
+pub const COORDINATE_C: u32 = 2;
 
 /// Writable settings.
 #[derive(Clone, Debug)]
@@ -151,6 +230,12 @@ impl Settings {
         let deg = f64::to_degrees;
         Some(match key {
             Key::PixelFormat => Value::Enumeration(pixel_format_code(self.pixel_format)),
+            Key::GainSelector | Key::Scan3dDistanceUnit => Value::Enumeration(0),
+            Key::Scan3dCoordinateSelector => Value::Enumeration(COORDINATE_C),
+            Key::ComponentSelector => Value::Enumeration(match self.pixel_format {
+                PixelFormat::Coord3dC16 => COMPONENT_RANGE,
+                _ => COMPONENT_INTENSITY,
+            }),
             Key::AcquisitionMode => Value::Enumeration(self.acquisition_mode as u32),
             Key::AcquisitionFrameRate => Value::Float(self.frame_rate_hz),
             Key::AcquisitionFrameCount => Value::Integer(self.frame_count as i64),
@@ -202,6 +287,18 @@ impl Settings {
                 }
                 self.pixel_format = pixel_format_from_code(code(value)).ok_or((ErrorCode::OutOfRange, "no such pixel format".into()))?;
             }
+            Key::ComponentSelector => {
+                if acquiring {
+                    return locked();
+                }
+                let range = code(value) == COMPONENT_RANGE;
+                if range {
+                    self.pixel_format = PixelFormat::Coord3dC16;
+                } else if self.pixel_format == PixelFormat::Coord3dC16 {
+                    self.pixel_format = PixelFormat::Mono16;
+                }
+            }
+            Key::GainSelector | Key::Scan3dCoordinateSelector => {}
             Key::AcquisitionMode => {
                 if acquiring {
                     return locked();
@@ -286,7 +383,7 @@ mod tests {
         let s = Settings::new(Analyzer::default());
         for f in &table().features {
             let k = Key::from_name(&f.name).unwrap();
-            if f.access == crate::protocol::Access::RW {
+            if f.access == crate::protocol::Access::RW && !k.is_sensor_control() {
                 let v = s.read(k).unwrap_or_else(|| panic!("{} has no stored value", f.name));
                 f.check(&v).unwrap_or_else(|e| panic!("default of {}: {e}", f.name));
             }
