@@ -1,13 +1,15 @@
 //! The GigE Vision link against a host nobody on this project wrote:
 //! Aravis 0.8 (Debian's `aravis-tools-cli`, `gir1.2-aravis-0.8`). On
 //! 127.0.0.1:3956, with the embedded default scene (noise off):
-//! `arv-tool-0.8` discovers the emulator, reads and writes features;
-//! `arv-camera-test-0.8` streams free-running and software-triggered
-//! frames with no missing packet, through a plain UDP socket and (as root)
-//! Aravis's packet socket; `arv-test-0.8`, Aravis's conformance suite,
-//! passes all but the Gain check (the device has no Gain yet); `tests/gige/aravis_frames.py`, on the GObject
-//! bindings, receives frames bit-identical to `Sensor::render_frame` for
-//! the gate it set.
+//! `arv-tool-0.8` discovers the emulator, reads and writes features (gate,
+//! exposure, pixel format, gain, black level, range scale, the region of
+//! interest); `arv-camera-test-0.8` streams free-running and
+//! software-triggered frames with no missing packet, through a plain UDP
+//! socket and (as root) Aravis's packet socket; `arv-test-0.8`, Aravis's
+//! conformance suite, passes every check that applies;
+//! `tests/gige/aravis_frames.py`, on the GObject bindings, receives frames
+//! bit-identical to `Sensor::render_frame` for the gate it set, full frame
+//! and over a region set with `arv_camera_set_region`.
 //!
 //! Skipped, saying why, where Aravis is missing or port 3956 is taken,
 //! unless `UNDIQUE_REQUIRE_ARAVIS=1` (what `.ci/run` sets after
@@ -93,6 +95,13 @@ fn aravis_discovers_configures_and_streams_the_emulator() {
         assert!(values.contains(want), "`{want}` not read back:\n{values}");
     }
     run("arv-tool-0.8", &["-a", "127.0.0.1", "control", "Gain=0", "BlackLevel=0", "Scan3dCoordinateScale=1", "PixelFormat=Mono16"]);
+    // A region of interest: Width and Height first, then the offsets (each must fit).
+    run("arv-tool-0.8", &["-a", "127.0.0.1", "control", "Width=32", "Height=16", "OffsetX=24", "OffsetY=40"]);
+    let values = run("arv-tool-0.8", &["-a", "127.0.0.1", "control", "Width", "Height", "OffsetX", "OffsetY", "WidthMax", "PayloadSize"]);
+    for want in ["Width = 32", "Height = 16", "OffsetX = 24", "OffsetY = 40", "WidthMax = 40", "PayloadSize = 1024"] {
+        assert!(values.contains(want), "`{want}` not read back:\n{values}");
+    }
+    run("arv-tool-0.8", &["-a", "127.0.0.1", "control", "OffsetX=0", "OffsetY=0", "Width=64", "Height=64"]);
 
     // Streaming: free-running and software-triggered, plain UDP socket (any user).
     for (what, args) in [
@@ -150,6 +159,19 @@ fn aravis_discovers_configures_and_streams_the_emulator() {
         assert!(data == reference.render(&gate, frame_id), "Aravis's frame {frame_id} differs from Sensor::render_frame");
         assert!(data.iter().any(|&b| b != 0), "an empty frame");
     }
+    // A region of interest set through arv_camera_set_region: the crop, bit for bit.
+    let out = run(PYTHON, &[&script.to_string_lossy(), "--delay-ps", &delay.to_string(), "--width-ps", &width.to_string(), "--frames", "2", "--no-packet-socket", "--roi", "8,20,40,12", "--out", &dir.to_string_lossy()]);
+    let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(summary["ok"], true);
+    assert_eq!(summary["region"], serde_json::json!([8, 20, 40, 12]));
+    reference.set_roi(undique::sensor::Roi { offset_x: 8, offset_y: 20, width: 40, height: 12 });
+    for (i, f) in summary["frames"].as_array().unwrap().iter().enumerate() {
+        let data = std::fs::read(dir.join(format!("{i}.bin"))).unwrap();
+        let frame_id = f["frame_id"].as_u64().unwrap() - 1;
+        assert_eq!(data.len(), 40 * 12 * 2);
+        assert!(data == reference.render(&gate, frame_id), "Aravis's region frame {frame_id} differs from Sensor::render_frame");
+    }
+    println!("ARAVIS region 40x12 at (8, 20): {} frames bit-identical", summary["frames"].as_array().unwrap().len());
     let _ = std::fs::remove_dir_all(&dir);
 
     stop.store(true, Ordering::Relaxed);

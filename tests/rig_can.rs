@@ -359,7 +359,8 @@ fn ugcp_over_isotp(fd: bool) {
     // The same device on the stream link.
     assert_eq!(client.get("UndGateDelay").unwrap(), OwnedValue::Integer(12_340));
     // A request the CAN link may make but the device refuses: an Error reply over ISO-TP.
-    let bad = Message::WriteFeature { id: width_id, value: Value::Integer(3) };
+    let sensor_width_id = undique::protocol::table().by_name("SensorWidth").unwrap().id;
+    let bad = Message::WriteFeature { id: sensor_width_id, value: Value::Integer(3) };
     let (seq, reference, ty, payload) = isotp_request(&mut sock, &mut codec, &bad);
     assert_eq!(reference, seq);
     match Message::parse(ty, &payload).unwrap() {

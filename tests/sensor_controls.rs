@@ -245,3 +245,80 @@ fn undique_code(e: &undique::client::ClientError) -> Option<ErrorCode> {
         _ => None,
     }
 }
+
+#[test]
+fn a_region_of_interest_is_the_crop_of_the_full_frame() {
+    use undique::sensor::Roi;
+    // Noise on, a distinct value in every pixel, and a range image.
+    let det = DetectorConfig { seed: 9, ..DetectorConfig::default() };
+    let (w, h) = (37, 23);
+    let tb = TimeBinning { start_s: 0.0, bin_width_s: BIN_S, bins: 4 };
+    let mut c = vec![0.0; 4 * w * h * 4];
+    for p in 0..w * h {
+        c[((1 + p % 3) * w * h + p) * 4] = (100.0 + p as f64) * OPTICS.photon_energy_j();
+    }
+    let mut s = Sensor::from_cube(&c, w, h, tb, OPTICS, det).unwrap();
+    let roi = Roi { offset_x: 5, offset_y: 17, width: 30, height: 6 };
+    for format in [PixelFormat::Mono8, PixelFormat::Mono12, PixelFormat::Mono16, PixelFormat::Float32, PixelFormat::Coord3dC16] {
+        s.set_roi(Roi { offset_x: 0, offset_y: 0, width: w, height: h }).unwrap();
+        let bpp = format.bytes_per_pixel();
+        let mut full = vec![0u8; s.payload_len(format)];
+        s.render_frame(&GATE, &Analyzer::default(), 4, format, &mut full).unwrap();
+        s.set_roi(roi).unwrap();
+        assert_eq!(s.payload_len(format), 30 * 6 * bpp);
+        let mut part = vec![0u8; s.payload_len(format)];
+        s.render_frame(&GATE, &Analyzer::default(), 4, format, &mut part).unwrap();
+        for r in 0..roi.height {
+            let src = &full[((roi.offset_y + r) * w + roi.offset_x) * bpp..][..roi.width * bpp];
+            assert_eq!(&part[r * roi.width * bpp..][..roi.width * bpp], src, "{format:?} row {r}");
+        }
+    }
+    // Regions that leave the sensor are refused and change nothing.
+    for bad in [
+        Roi { offset_x: 8, offset_y: 0, width: 30, height: 1 },
+        Roi { offset_x: 0, offset_y: 23, width: 1, height: 1 },
+        Roi { offset_x: 0, offset_y: 0, width: 0, height: 1 },
+        Roi { offset_x: usize::MAX, offset_y: 0, width: 2, height: 1 },
+    ] {
+        assert!(s.set_roi(bad).is_err(), "{bad:?}");
+        assert_eq!(s.roi(), roi);
+    }
+}
+
+#[test]
+fn region_of_interest_on_the_wire() {
+    use undique::server::TestPattern;
+    let sources: Vec<Box<dyn FrameSource>> = vec![Box::new(TestPattern::new(40, 30))];
+    let (_server, mut end) = spawn_loopback(sources, ServerConfig::default()).unwrap();
+    end.io_timeout = Duration::from_millis(5);
+    let mut c = Client::new(end);
+    c.timeout = Duration::from_secs(5);
+    assert_eq!(c.get("WidthMax").unwrap(), OwnedValue::Integer(40));
+    // As on a camera: an offset needs room, so the size shrinks first.
+    let e = c.set("OffsetX", "10").unwrap_err();
+    assert_eq!(undique_code(&e), Some(ErrorCode::OutOfRange), "{e}");
+    assert!(e.to_string().contains("leaves the 40x30 sensor"), "{e}");
+    c.set("Width", "16").unwrap();
+    c.set("OffsetX", "10").unwrap();
+    assert_eq!(c.get("WidthMax").unwrap(), OwnedValue::Integer(30));
+    assert_eq!(undique_code(&c.set("Width", "31").unwrap_err()), Some(ErrorCode::OutOfRange));
+    c.set("Height", "8").unwrap();
+    c.set("OffsetY", "20").unwrap();
+    assert_eq!(undique_code(&c.set("OffsetY", "23").unwrap_err()), Some(ErrorCode::OutOfRange));
+    assert_eq!(c.get("SensorWidth").unwrap(), OwnedValue::Integer(40));
+    assert_eq!(c.get("HeightMax").unwrap(), OwnedValue::Integer(10));
+    c.arm_triggered("Mono16").unwrap();
+    assert_eq!(c.get("PayloadSize").unwrap(), OwnedValue::Integer(16 * 8 * 2));
+    let e = c.set("Width", "8").unwrap_err();
+    assert_eq!(undique_code(&e), Some(ErrorCode::WrongState), "{e}");
+    let gate = GateSpec { delay_ps: 5000, width_ps: 2000, ..Default::default() };
+    let f = c.trigger_and_wait(3, gate, Duration::from_secs(5)).unwrap();
+    assert_eq!((f.header.width, f.header.height), (16, 8));
+    for y in 0..8 {
+        for x in 0..16 {
+            let v = u16::from_le_bytes([f.data[(y * 16 + x) * 2], f.data[(y * 16 + x) * 2 + 1]]);
+            assert_eq!(v, TestPattern::value(&gate, 10 + x, 20 + y) as u16, "pixel ({x}, {y})");
+        }
+    }
+    assert_eq!(c.identify().unwrap().width, 16);
+}

@@ -141,6 +141,15 @@ impl OpticalParams {
     }
 }
 
+/// A region of interest: the pixels that frames cover, in sensor pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Roi {
+    pub offset_x: usize,
+    pub offset_y: usize,
+    pub width: usize,
+    pub height: usize,
+}
+
 /// What a host sets on the wire besides the gate and the analyzer.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SensorControls {
@@ -209,6 +218,8 @@ pub enum ConfigError {
     TimeBinning { bins: usize, bin_width_s: f64 },
     #[error("optical parameter {field} = {value} is out of range")]
     Optics { field: &'static str, value: f64 },
+    #[error("region of interest {}x{} at ({}, {}) leaves the {width}x{height} sensor", roi.width, roi.height, roi.offset_x, roi.offset_y)]
+    Roi { roi: Roi, width: usize, height: usize },
     #[error("range parameter {field} = {value} is out of range")]
     Range { field: &'static str, value: f64 },
 }
@@ -232,6 +243,7 @@ pub struct Sensor {
     default_analyzer: Analyzer,
     /// Energies of one block of rows, reused by every frame.
     scratch: Vec<f64>,
+    roi: Roi,
     rows_per_block: usize,
 }
 
@@ -307,6 +319,7 @@ impl Sensor {
             default_gate: GateSpec::default(),
             default_analyzer: Analyzer::default(),
             scratch: vec![0.0; rows_per_block * width],
+            roi: Roi { offset_x: 0, offset_y: 0, width, height },
             rows_per_block,
         })
     }
@@ -319,8 +332,29 @@ impl Sensor {
         self.height
     }
 
+    /// Bytes of a frame of the region of interest.
     pub fn payload_len(&self, format: PixelFormat) -> usize {
-        self.width() * self.height() * format.bytes_per_pixel()
+        self.roi.width * self.roi.height * format.bytes_per_pixel()
+    }
+
+    /// Bytes of a full-sensor image (the range and range-intensity images).
+    pub fn full_frame_len(&self, format: PixelFormat) -> usize {
+        self.width * self.height * format.bytes_per_pixel()
+    }
+
+    /// The region of interest that frames cover (the full sensor at first).
+    pub fn roi(&self) -> Roi {
+        self.roi
+    }
+
+    /// Sets the region of interest; refused when it leaves the sensor.
+    pub fn set_roi(&mut self, roi: Roi) -> Result<(), ConfigError> {
+        let fits = |o: usize, n: usize, max: usize| n >= 1 && o.checked_add(n).is_some_and(|end| end <= max);
+        if !fits(roi.offset_x, roi.width, self.width) || !fits(roi.offset_y, roi.height, self.height) {
+            return Err(ConfigError::Roi { roi, width: self.width, height: self.height });
+        }
+        self.roi = roi;
+        Ok(())
     }
 
     pub fn time_bins(&self) -> TimeBinning {
@@ -404,7 +438,9 @@ impl Sensor {
         Ok(())
     }
 
-    /// Renders frame `frame_id` into `out` (exactly `payload_len(format)` bytes).
+    /// Renders frame `frame_id` of the region of interest into `out`
+    /// (exactly `payload_len(format)` bytes). A region's frame is the crop of
+    /// the full frame, noise included (rows draw their noise by sensor row).
     ///
     /// `Coord3dC16` writes the range image precomputed at load (independent
     /// of gate and analyzer; see [`range`]).
@@ -420,20 +456,24 @@ impl Sensor {
         if out.len() != need {
             return Err(SensorError::BufferSize { got: out.len(), need });
         }
+        let w = self.width;
+        let Roi { offset_x: ox, offset_y: oy, width: rw, height: rh } = self.roi;
+        let bpp = format.bytes_per_pixel();
         if format == PixelFormat::Coord3dC16 {
-            for (o, &v) in out.chunks_exact_mut(2).zip(&self.range.mm) {
-                o.copy_from_slice(&v.to_le_bytes());
+            for (r, dst) in out.chunks_exact_mut(rw * bpp).enumerate() {
+                let src = &self.range.mm[(oy + r) * w + ox..][..rw];
+                for (o, &v) in dst.chunks_exact_mut(2).zip(src) {
+                    o.copy_from_slice(&v.to_le_bytes());
+                }
             }
             return Ok(());
         }
         let streams = self.streams(&gate::taps(gate, &self.time_bins), analyzer);
         let model = DetectorModel::new(&self.detector, &self.optics, gate.integral_s(), self.noise_model);
         let joules = format == PixelFormat::Float32 && self.float_units == Float32Units::Joules;
-        let (w, h) = (self.width, self.height);
-        let bpp = format.bytes_per_pixel();
-        let mut row0 = 0;
-        while row0 < h {
-            let rows = self.rows_per_block.min(h - row0);
+        let mut row0 = oy;
+        while row0 < oy + rh {
+            let rows = self.rows_per_block.min(oy + rh - row0);
             let e = &mut self.scratch[..rows * w];
             accumulate(&self.planes, &streams, row0 * w, e);
             for r in 0..rows {
@@ -442,8 +482,8 @@ impl Sensor {
                 if !joules {
                     model.apply(seg, frame_id, row as u64);
                 }
-                let dst = &mut out[row * w * bpp..(row + 1) * w * bpp];
-                model.encode(format, seg, dst);
+                let dst = &mut out[(row - oy) * rw * bpp..(row - oy + 1) * rw * bpp];
+                model.encode(format, &seg[ox..ox + rw], dst);
             }
             row0 += rows;
         }
@@ -452,7 +492,7 @@ impl Sensor {
 
     /// Writes the range image (`Coord3dC16` layout) into `out`.
     pub fn render_range(&self, out: &mut [u8]) -> Result<(), SensorError> {
-        let need = self.payload_len(PixelFormat::Coord3dC16);
+        let need = self.full_frame_len(PixelFormat::Coord3dC16);
         if out.len() != need {
             return Err(SensorError::BufferSize { got: out.len(), need });
         }
@@ -484,7 +524,7 @@ impl Sensor {
     /// `format` (Mono8/12/16 codes; Float32 counts, or J in Joules units).
     /// Not a real-time path: use it once per scene and cache the bytes.
     pub fn render_range_intensity(&self, format: PixelFormat, out: &mut [u8]) -> Result<(), SensorError> {
-        let need = self.payload_len(format);
+        let need = self.full_frame_len(format);
         if out.len() != need {
             return Err(SensorError::BufferSize { got: out.len(), need });
         }

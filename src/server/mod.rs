@@ -324,7 +324,7 @@ impl Core {
         }
         let max_payload = sources
             .iter()
-            .map(|s| s.width() * s.height() * 4)
+            .map(|s| s.sensor_width() * s.sensor_height() * 4)
             .max()
             .unwrap_or(0);
         let n = cfg.frame_buffers.max(1);
@@ -616,8 +616,14 @@ impl Core {
             Key::DeviceSerialNumber => Value::String(&self.cfg.serial),
             Key::DeviceFirmwareVersion => Value::String(&self.cfg.firmware),
             Key::DeviceTemperature => Value::Float(40.0),
-            Key::Width | Key::SensorWidth => int(self.source().width() as u64),
-            Key::Height | Key::SensorHeight => int(self.source().height() as u64),
+            Key::Width => int(self.source().width() as u64),
+            Key::Height => int(self.source().height() as u64),
+            Key::SensorWidth => int(self.source().sensor_width() as u64),
+            Key::SensorHeight => int(self.source().sensor_height() as u64),
+            Key::OffsetX => int(self.source().roi().offset_x as u64),
+            Key::OffsetY => int(self.source().roi().offset_y as u64),
+            Key::WidthMax => int((self.source().sensor_width() - self.source().roi().offset_x) as u64),
+            Key::HeightMax => int((self.source().sensor_height() - self.source().roi().offset_y) as u64),
             Key::PayloadSize => int(self.source().payload_len(self.settings.pixel_format) as u64),
             Key::AcquisitionStatus => Value::Boolean(self.acq.active),
             Key::Scan3dInvalidDataFlag => Value::Boolean(true),
@@ -705,6 +711,20 @@ impl Core {
                         _ => ErrorCode::OutOfRange,
                     };
                     return self.error(out, origin, seq, code, id, &e.to_string());
+                }
+                if key.is_roi() {
+                    if self.acq.active {
+                        return self.error(out, origin, seq, ErrorCode::WrongState, id, &format!("{} cannot change during an acquisition", f.name));
+                    }
+                    let Value::Integer(v) = value else {
+                        return self.error(out, origin, seq, ErrorCode::WrongType, id, "expects an Integer");
+                    };
+                    let src = &mut self.sources[self.settings.scene];
+                    if let Err(m) = src.set_roi(state::write_roi(src.roi(), key, v)) {
+                        return self.error(out, origin, seq, ErrorCode::OutOfRange, id, &m);
+                    }
+                    let value = self.read(key);
+                    return out.reply(origin, &Message::WriteAck { id, value }, seq);
                 }
                 if key.is_sensor_control() {
                     let scene = self.settings.scene;

@@ -4,7 +4,7 @@
 //! protocol that do not need a rendered scene).
 
 use crate::scene::{Analyzer, Scene};
-use crate::sensor::{DetectorConfig, GateSpec, PixelFormat, Sensor, SensorControls, SensorError};
+use crate::sensor::{DetectorConfig, GateSpec, PixelFormat, Roi, Sensor, SensorControls, SensorError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SourceError {
@@ -17,8 +17,18 @@ pub enum SourceError {
 /// A scene the server can take frames of.
 pub trait FrameSource: Send {
     fn name(&self) -> &str;
+    /// Width of a frame: the region of interest.
     fn width(&self) -> usize;
+    /// Height of a frame: the region of interest.
     fn height(&self) -> usize;
+    /// Width of the whole sensor.
+    fn sensor_width(&self) -> usize;
+    /// Height of the whole sensor.
+    fn sensor_height(&self) -> usize;
+    fn roi(&self) -> Roi;
+    /// Sets the region of interest (never per frame); refused when it
+    /// leaves the sensor.
+    fn set_roi(&mut self, roi: Roi) -> Result<(), String>;
     fn payload_len(&self, format: PixelFormat) -> usize {
         self.width() * self.height() * format.bytes_per_pixel()
     }
@@ -67,10 +77,22 @@ impl FrameSource for SensorSource {
         &self.name
     }
     fn width(&self) -> usize {
-        self.sensor.width()
+        self.sensor.roi().width
     }
     fn height(&self) -> usize {
+        self.sensor.roi().height
+    }
+    fn sensor_width(&self) -> usize {
+        self.sensor.width()
+    }
+    fn sensor_height(&self) -> usize {
         self.sensor.height()
+    }
+    fn roi(&self) -> Roi {
+        self.sensor.roi()
+    }
+    fn set_roi(&mut self, roi: Roi) -> Result<(), String> {
+        self.sensor.set_roi(roi).map_err(|e| e.to_string())
     }
     fn payload_len(&self, format: PixelFormat) -> usize {
         self.sensor.payload_len(format)
@@ -103,18 +125,21 @@ impl FrameSource for SensorSource {
 /// fall f) has the value `v = d / 1000 + 3·(w / 1000) + r + f + 7x + 13y`
 /// (wrapping), written in the requested format (Mono8: low byte; Mono12:
 /// low 12 bits; Float32: `v as f32`; Coord3D_C16: as Mono16). Detector
-/// settings are kept and read back but change no pixel.
+/// settings are kept and read back but change no pixel; a region of
+/// interest crops the pattern (pixel values stay those of sensor (x, y)).
 pub struct TestPattern {
     pub width: usize,
     pub height: usize,
     pub name: String,
     controls: SensorControls,
+    roi: Roi,
 }
 
 impl TestPattern {
     pub fn new(width: usize, height: usize) -> Self {
         let controls = SensorControls { detector: DetectorConfig::default().controls(), range_scale_mm: 1.0, range_offset_mm: 0.0 };
-        TestPattern { width, height, name: format!("test pattern {width}x{height}"), controls }
+        let roi = Roi { offset_x: 0, offset_y: 0, width, height };
+        TestPattern { width, height, name: format!("test pattern {width}x{height}"), controls, roi }
     }
 
     pub fn value(gate: &GateSpec, x: usize, y: usize) -> u32 {
@@ -132,10 +157,27 @@ impl FrameSource for TestPattern {
         &self.name
     }
     fn width(&self) -> usize {
-        self.width
+        self.roi.width
     }
     fn height(&self) -> usize {
+        self.roi.height
+    }
+    fn sensor_width(&self) -> usize {
+        self.width
+    }
+    fn sensor_height(&self) -> usize {
         self.height
+    }
+    fn roi(&self) -> Roi {
+        self.roi
+    }
+    fn set_roi(&mut self, roi: Roi) -> Result<(), String> {
+        let fits = |o: usize, n: usize, max: usize| n >= 1 && o.checked_add(n).is_some_and(|end| end <= max);
+        if !fits(roi.offset_x, roi.width, self.width) || !fits(roi.offset_y, roi.height, self.height) {
+            return Err(format!("region {}x{} at ({}, {}) leaves the {}x{} sensor", roi.width, roi.height, roi.offset_x, roi.offset_y, self.width, self.height));
+        }
+        self.roi = roi;
+        Ok(())
     }
     fn default_analyzer(&self) -> Analyzer {
         Analyzer::default()
@@ -160,10 +202,11 @@ impl FrameSource for TestPattern {
             return Err(SourceError::BufferSize { got: out.len(), need });
         }
         let bpp = format.bytes_per_pixel();
-        for y in 0..self.height {
-            for x in 0..self.width {
-                let v = Self::value(gate, x, y);
-                let o = &mut out[(y * self.width + x) * bpp..][..bpp];
+        let Roi { offset_x, offset_y, width, height } = self.roi;
+        for y in 0..height {
+            for x in 0..width {
+                let v = Self::value(gate, offset_x + x, offset_y + y);
+                let o = &mut out[(y * width + x) * bpp..][..bpp];
                 match format {
                     PixelFormat::Mono8 => o[0] = v as u8,
                     PixelFormat::Mono12 => o.copy_from_slice(&((v & 0x0FFF) as u16).to_le_bytes()),

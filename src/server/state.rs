@@ -5,7 +5,7 @@
 use crate::protocol::features::{table, Feature, FeatureType};
 use crate::protocol::{pixel_format_code, pixel_format_from_code, ErrorCode, Value};
 use crate::scene::{Analyzer, Polarizer, Retarder};
-use crate::sensor::{GateSpec, PixelFormat, SensorControls};
+use crate::sensor::{GateSpec, PixelFormat, Roi, SensorControls};
 
 macro_rules! keys {
     ($($k:ident),* $(,)?) => {
@@ -26,7 +26,7 @@ macro_rules! keys {
 
 keys!(
     DeviceVendorName, DeviceModelName, DeviceSerialNumber, DeviceFirmwareVersion, DeviceTemperature,
-    Width, Height, PixelFormat, PayloadSize, SensorWidth, SensorHeight,
+    Width, Height, PixelFormat, PayloadSize, SensorWidth, SensorHeight, OffsetX, OffsetY, WidthMax, HeightMax,
     GainSelector, Gain, BlackLevel, ComponentSelector, Scan3dDistanceUnit, Scan3dCoordinateSelector,
     Scan3dCoordinateScale, Scan3dCoordinateOffset, Scan3dInvalidDataFlag, Scan3dInvalidDataValue,
     AcquisitionMode, AcquisitionStart, AcquisitionStop, AcquisitionFrameRate, AcquisitionFrameCount, AcquisitionStatus,
@@ -58,6 +58,26 @@ impl Key {
                 | Key::Scan3dCoordinateScale
                 | Key::Scan3dCoordinateOffset
         )
+    }
+}
+
+impl Key {
+    /// The region of interest, held by the frame source (each scene its own).
+    pub fn is_roi(self) -> bool {
+        matches!(self, Key::Width | Key::Height | Key::OffsetX | Key::OffsetY)
+    }
+}
+
+/// `roi` with a write of one of its features applied (the source checks
+/// that it stays on the sensor).
+pub fn write_roi(roi: Roi, key: Key, value: i64) -> Roi {
+    let v = value.max(0) as usize;
+    match key {
+        Key::Width => Roi { width: v, ..roi },
+        Key::Height => Roi { height: v, ..roi },
+        Key::OffsetX => Roi { offset_x: v, ..roi },
+        Key::OffsetY => Roi { offset_y: v, ..roi },
+        _ => roi,
     }
 }
 
@@ -383,7 +403,7 @@ mod tests {
         let s = Settings::new(Analyzer::default());
         for f in &table().features {
             let k = Key::from_name(&f.name).unwrap();
-            if f.access == crate::protocol::Access::RW && !k.is_sensor_control() {
+            if f.access == crate::protocol::Access::RW && !k.is_sensor_control() && !k.is_roi() {
                 let v = s.read(k).unwrap_or_else(|| panic!("{} has no stored value", f.name));
                 f.check(&v).unwrap_or_else(|e| panic!("default of {}: {e}", f.name));
             }

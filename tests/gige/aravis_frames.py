@@ -20,6 +20,7 @@ def main():
     ap.add_argument("--width-ps", type=int, required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--no-packet-socket", action="store_true")
+    ap.add_argument("--roi", help="X,Y,W,H: a region of interest, set with arv_camera_set_region")
     a = ap.parse_args()
     Aravis.update_device_list()
     cam = Aravis.Camera.new(a.address)
@@ -32,6 +33,10 @@ def main():
     dev.set_integer_feature_value("UndGateWidth", a.width_ps)
     summary["gate"] = [dev.get_integer_feature_value("UndGateDelay"), dev.get_integer_feature_value("UndGateWidth"),
                        dev.get_integer_feature_value("UndGateRise"), dev.get_integer_feature_value("UndGateFall")]
+    if a.roi:
+        x, y, w, h = (int(v) for v in a.roi.split(","))
+        cam.set_region(x, y, w, h)
+    summary["region"] = list(cam.get_region())
     summary["width"], summary["height"] = dev.get_integer_feature_value("Width"), dev.get_integer_feature_value("Height")
     payload = cam.get_payload()
     stream = cam.create_stream(None, None)

@@ -78,7 +78,7 @@ pub fn robustness<S: Read + Write>(c: &mut Client<S>, width: u16) {
     let rate = undique::protocol::table().by_name("AcquisitionFrameRate").unwrap().id;
     let e = c.set_raw(rate, undique::protocol::Value::Float(1e9)).unwrap_err();
     assert_eq!(device_code(&e), Some(ErrorCode::OutOfRange));
-    let e = c.set_raw(0x10, undique::protocol::Value::Integer(5)).unwrap_err();
+    let e = c.set_raw(0x14, undique::protocol::Value::Integer(5)).unwrap_err(); // SensorWidth
     assert_eq!(device_code(&e), Some(ErrorCode::AccessDenied));
     let e = c.get_id(0x7777).unwrap_err();
     assert_eq!(device_code(&e), Some(ErrorCode::UnknownFeature));

@@ -48,6 +48,11 @@ impl Reference {
         &self.buf
     }
 
+    /// Renders the next frames over `roi` (the device's region of interest).
+    pub fn set_roi(&mut self, roi: undique::sensor::Roi) {
+        self.sensor.set_roi(roi).unwrap();
+    }
+
     pub fn check(&mut self, f: &ReceivedFrame, what: &str) {
         let h = &f.header;
         let want = self.render(&h.gate, h.frame_id);
