@@ -8,8 +8,11 @@
 //! recycled ([`Client::recycle`]), so a steady stream of frames allocates
 //! nothing. Feature names, types and ranges come from the same table as the
 //! server's ([`crate::protocol::features`]). [`save`] writes frames as PNG
-//! and `.npy`; [`usb`] is the USB bulk link (rusb) as a byte stream.
+//! and `.npy`; [`usb`] is the USB bulk link (rusb) as a byte stream;
+//! [`gige`] is a GigE Vision host (GVCP control, GVSP receive), which
+//! speaks the camera world's protocol rather than UGCP.
 
+pub mod gige;
 pub mod save;
 pub mod usb;
 

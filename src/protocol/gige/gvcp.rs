@@ -54,6 +54,16 @@ pub enum Status {
     Error = 0x8FFF,
 }
 
+impl Status {
+    /// The status of an acknowledge's code, if this module names it.
+    pub fn from_code(code: u16) -> Option<Status> {
+        use Status::*;
+        [Success, NotImplemented, InvalidParameter, InvalidAddress, WriteProtect, BadAlignment, AccessDenied, Busy, InvalidHeader, Error]
+            .into_iter()
+            .find(|s| *s as u16 == code)
+    }
+}
+
 /// Why a datagram is not a GVCP command.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum GvcpError {
