@@ -135,13 +135,27 @@ fn open_socketcan(_iface: &str) -> Result<Box<dyn CanInterface>, CanError> {
 }
 
 /// A rig serving on its own thread; [`RigThread::stop`] gives its counters.
-struct RigThread {
+pub(crate) struct RigThread {
     stop: Arc<AtomicBool>,
     handle: JoinHandle<Rig>,
 }
 
 impl RigThread {
-    fn stop(self) -> Result<RigStats, String> {
+    /// Runs `rig` (its links open) on a thread of its own.
+    pub(crate) fn spawn(mut rig: Rig) -> Result<RigThread, String> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let handle = std::thread::Builder::new()
+            .name("undique-rig".into())
+            .spawn(move || {
+                let _ = rig.run(&flag);
+                rig
+            })
+            .map_err(|e| e.to_string())?;
+        Ok(RigThread { stop, handle })
+    }
+
+    pub(crate) fn stop(self) -> Result<RigStats, String> {
         self.stop.store(true, Ordering::Relaxed);
         self.handle.join().map(|rig| rig.stats()).map_err(|_| "the rig thread panicked".to_string())
     }
@@ -159,16 +173,7 @@ fn start_rig(args: &BenchLinkArgs, device: Box<dyn CanInterface>, can_roles: Rol
     let mut can = LinkSpec::parse("can:bench").expect("a valid spec");
     can.roles = can_roles;
     spec::add_can(&mut rig, can_name, &can, device).map_err(|e| e.to_string())?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    let handle = std::thread::Builder::new()
-        .name("undique-rig".into())
-        .spawn(move || {
-            let _ = rig.run(&flag);
-            rig
-        })
-        .map_err(|e| e.to_string())?;
-    Ok((RigThread { stop, handle }, path))
+    Ok((RigThread::spawn(rig)?, path))
 }
 
 type PtyClient = Client<serialport::TTYPort>;
