@@ -7,7 +7,8 @@
 //! exactly packet size − 36 bytes but the last, trailer; pixels equal to
 //! the source's), malformed commands answered and counted, packet loss
 //! and reordering recovered by PACKETRESEND, and triggers from other
-//! links of the rig (a pty, a CAN bus) streamed on GigE.
+//! links of the rig (a pty, a CAN bus) streamed on GigE; the host's
+//! trigger-and-receive loop allocates nothing.
 
 use std::net::{Ipv4Addr, SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -21,6 +22,37 @@ use undique::sensor::{GateSpec, PixelFormat};
 use undique::server::rig::spec::{self, LinkSpec};
 use undique::server::rig::{Rig, RigConfig, RigStats};
 use undique::server::{FrameSource, ServerConfig, TestPattern};
+
+/// Counts the allocations of the threads that arm it (the host's loop,
+/// not the device's threads nor the other tests).
+struct CountingOnArmedThreads;
+
+static ALLOCATIONS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+thread_local! {
+    static ARMED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+unsafe impl std::alloc::GlobalAlloc for CountingOnArmedThreads {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        if ARMED.with(|a| a.get()) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { std::alloc::System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        unsafe { std::alloc::System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: std::alloc::Layout, new_size: usize) -> *mut u8 {
+        if ARMED.with(|a| a.get()) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { std::alloc::System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingOnArmedThreads = CountingOnArmedThreads;
 
 const W: usize = 64;
 const H: usize = 32;
@@ -324,5 +356,30 @@ fn a_link_without_the_control_role_refuses_writes_as_access_denied() {
     assert_eq!(status(h.set_f64("ExposureTime", 7.0)), ACCESS_DENIED, "the device refuses: no control role");
     let (w, _) = GvcpClient::feature("Width").unwrap();
     assert_eq!(status(h.write_mem(w, &5i64.to_be_bytes())), WRITE_PROTECT, "a read-only register");
+    dev.finish();
+}
+
+#[test]
+fn the_hosts_trigger_and_receive_loop_does_not_allocate() {
+    let dev = Device::start();
+    let mut h = host(dev.gvcp);
+    let mut stream = open_stream(&mut h, 1500);
+    assert_eq!(status(h.set_enum("TriggerMode", "On")), 0);
+    assert_eq!(status(h.execute("AcquisitionStart")), 0);
+    let (trigger, _) = GvcpClient::feature("TriggerSoftware").unwrap();
+    let round = |h: &mut GvcpClient, stream: &mut GvspReceiver| {
+        h.write_reg(trigger, 1).unwrap();
+        assert!(stream.receive_block(None).unwrap().complete());
+    };
+    for _ in 0..5 {
+        round(&mut h, &mut stream);
+    }
+    ARMED.with(|a| a.set(true));
+    for _ in 0..50 {
+        round(&mut h, &mut stream);
+    }
+    ARMED.with(|a| a.set(false));
+    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed), 0, "allocations in 50 triggers and blocks");
+    assert_eq!(stream.stats().blocks_complete, 55);
     dev.finish();
 }

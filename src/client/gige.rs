@@ -237,6 +237,12 @@ impl GvcpClient {
         Ok(f64::from_be_bytes(b))
     }
 
+    /// A 4-byte feature register (Boolean, Enumeration) as it is.
+    pub fn get_u32(&mut self, name: &str) -> Result<u32, GigeClientError> {
+        let (a, _) = Self::feature(name)?;
+        self.read_reg(a)
+    }
+
     pub fn set_i64(&mut self, name: &str, value: i64) -> Result<(), GigeClientError> {
         let (a, _) = Self::feature(name)?;
         self.write_mem(a, &value.to_be_bytes())
@@ -317,6 +323,23 @@ pub struct ReceiverStats {
     /// Block ids skipped between one begun block and the next: blocks of
     /// which not even the leader came (or that the device never sent).
     pub block_id_gaps: u64,
+}
+
+impl ReceiverStats {
+    /// What was counted since `earlier` (a copy taken before).
+    pub fn since(&self, earlier: &ReceiverStats) -> ReceiverStats {
+        ReceiverStats {
+            packets: self.packets - earlier.packets,
+            blocks: self.blocks - earlier.blocks,
+            blocks_complete: self.blocks_complete - earlier.blocks_complete,
+            blocks_incomplete: self.blocks_incomplete - earlier.blocks_incomplete,
+            packets_missing: self.packets_missing - earlier.packets_missing,
+            packets_resent: self.packets_resent - earlier.packets_resent,
+            packets_stray: self.packets_stray - earlier.packets_stray,
+            packets_malformed: self.packets_malformed - earlier.packets_malformed,
+            block_id_gaps: self.block_id_gaps - earlier.block_id_gaps,
+        }
+    }
 }
 
 /// Bytes of the receive buffer: the largest GVSP packet (9000 bytes of IP
@@ -455,7 +478,7 @@ impl GvspReceiver {
     /// Err: no leader came within the timeout, the socket failed, or a
     /// packet broke the format (a payload packet of the wrong size, an id
     /// past the trailer, a leader announcing another payload size).
-    pub fn receive_block(&mut self, mut resend: Option<&mut GvcpClient>) -> Result<BlockReport, GigeClientError> {
+    pub fn receive_block(&mut self, resend: Option<&mut GvcpClient>) -> Result<BlockReport, GigeClientError> {
         let n = self.asm.payload_packets;
         self.asm.got.fill(false);
         let mut r = BlockReport { block: 0, info: None, payload_packets: n, first_time: 0, resent: 0, out_of_order: 0, missing: 0, trailer_at: None };
@@ -498,7 +521,7 @@ impl GvspReceiver {
                 break;
             }
         }
-        if let (true, Some(host)) = (self.asm.missing() > 0, resend.as_deref_mut()) {
+        if let (true, Some(host)) = (self.asm.missing() > 0, resend) {
             self.resend(host, &mut r)?;
         }
         r.missing = self.asm.missing();
