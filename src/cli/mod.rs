@@ -2,10 +2,11 @@
 //! the optics tools (`mie`, `phase`), the lidar multiple-scattering case,
 //! the variance-reduction figure of merit (`bench --fom`), the emulated
 //! camera (`serve`) and the link benchmarks (`bench-link`, over a pty,
-//! paced lines, CAN and USB).
+//! paced lines, CAN, USB and GigE Vision).
 
 pub mod bench_baud;
 pub mod bench_can;
+pub mod bench_gige;
 pub mod bench_usb;
 pub mod fom;
 pub mod multiscatter;

@@ -1,6 +1,7 @@
 //! `undique serve` and `undique bench-link`: the emulated camera on a link,
 //! and the end-to-end benchmark of the link (trigger-to-last-byte latency,
-//! sustained frames per second) over a pty.
+//! sustained frames per second) over a pty; the other links' benchmarks
+//! are `bench_*` beside it.
 
 use clap::Args;
 use std::io::Write;
@@ -109,6 +110,20 @@ pub struct BenchLinkArgs {
     /// or `acm[:UDC]` (its CDC-ACM function, the client on /dev/ttyACM*).
     #[arg(long, value_name = "USB")]
     pub(crate) usb: Option<String>,
+
+    /// Over GigE Vision instead: the rig's GigE link on IP[:PORT] (127.0.0.1
+    /// and a free port by default, leaving a `serve --link gige` on 3956
+    /// alone) and a GVCP/GVSP host in this process; figures against 1 GbE.
+    #[arg(long, value_name = "IP[:PORT]", num_args = 0..=1, default_missing_value = "", require_equals = true,
+          conflicts_with_all = ["can", "usb", "baud"])]
+    pub(crate) gige: Option<String>,
+
+    /// GigE packet sizes (GevSCPSPacketSize, the IP packet: 576 to 9000
+    /// bytes), measured in turn, e.g. `1500,8192` (8192 needs jumbo frames
+    /// on a real wire) [default: 1500].
+    #[arg(long, value_name = "BYTES", value_delimiter = ',', requires = "gige",
+          value_parser = clap::value_parser!(u32).range(576..=9000))]
+    pub(crate) gige_packet: Vec<u32>,
 
     /// Print the figures as JSON.
     #[arg(long)]
@@ -334,6 +349,9 @@ fn bench_link(args: BenchLinkArgs) -> Result<(), ExitCode> {
     }
     if let Some(usb) = &args.usb {
         return crate::cli::bench_usb::bench_usb(&args, usb);
+    }
+    if let Some(target) = &args.gige {
+        return crate::cli::bench_gige::bench_gige(&args, target);
     }
     let fail = |e: &dyn std::fmt::Display| {
         eprintln!("error: {e}");
