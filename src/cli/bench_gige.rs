@@ -186,7 +186,7 @@ impl Phase {
         })
     }
 
-    /// "0 lost" or what went wrong.
+    /// "nothing lost", or what was lost and went wrong.
     fn losses(&self) -> String {
         if self.lossless() {
             return "nothing lost".into();
