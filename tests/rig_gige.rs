@@ -186,7 +186,7 @@ fn control_privilege_feature_registers_and_refusals() {
     let (a, _) = GvcpClient::feature("ExposureTime").unwrap();
     assert_eq!(f64::from_be_bytes(read_mem(&mut h, a, 8).try_into().unwrap()), 7.0);
     // Refused as the standard says: a read-only register, a value out of range.
-    let (w, _) = GvcpClient::feature("Width").unwrap();
+    let (w, _) = GvcpClient::feature("SensorWidth").unwrap();
     assert_eq!(status(h.write_mem(w, &5i64.to_be_bytes())), WRITE_PROTECT);
     assert_eq!(status(h.set_f64("ExposureTime", -1.0)), 0x8002);
     // A partial write of an 8-byte register.
@@ -354,7 +354,7 @@ fn a_link_without_the_control_role_refuses_writes_as_access_denied() {
     let mut h = host(dev.gvcp);
     assert_eq!(status(h.write_reg(regmap::CCP, 2)), 0, "the privilege is the link's own");
     assert_eq!(status(h.set_f64("ExposureTime", 7.0)), ACCESS_DENIED, "the device refuses: no control role");
-    let (w, _) = GvcpClient::feature("Width").unwrap();
+    let (w, _) = GvcpClient::feature("SensorWidth").unwrap();
     assert_eq!(status(h.write_mem(w, &5i64.to_be_bytes())), WRITE_PROTECT, "a read-only register");
     dev.finish();
 }
