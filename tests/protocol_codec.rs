@@ -4,6 +4,7 @@
 //! following good frame and counts what it dropped.
 
 use proptest::prelude::*;
+use undique::protocol::describe::FeatureInfoRepr;
 use undique::protocol::message::{frame_flags, EventRepr, FrameHeaderRepr};
 use undique::protocol::{Codec, Decoded, Decoder, DeviceInfo, Message, Value, NO_REF};
 use undique::sensor::GateSpec;
@@ -21,6 +22,10 @@ fn all_messages(data: &[u8]) -> Vec<Message<'_>> {
         Message::Execute { id: 0x0021 },
         Message::Trigger { gate_id: 42, gate },
         Message::Ping { nonce: 0xDEAD_BEEF },
+        Message::DescribeFeature { index: 3 },
+        Message::FeatureInfo(FeatureInfoRepr::of(undique::protocol::table().by_name("PixelFormat").unwrap(), 2, 90)),
+        Message::FeatureInfo(FeatureInfoRepr::of(undique::protocol::table().by_name("Gain").unwrap(), 40, 90)),
+        Message::FeatureInfo(FeatureInfoRepr::of(undique::protocol::table().by_name("UndGateDelay").unwrap(), 41, 90)),
         Message::IdentifyReply(DeviceInfo {
             version_major: 1,
             version_minor: 0,
@@ -147,6 +152,32 @@ proptest! {
         }
         let s = dec.stats();
         prop_assert_eq!(s.frames_dropped, s.cobs_errors + s.crc_errors + s.truncated + s.oversized);
+    }
+
+    /// A FeatureInfo with bytes changed or cut parses or fails cleanly, and
+    /// what parses re-emits to the same bytes.
+    #[test]
+    fn feature_info_mutations_never_panic(
+        index in 0usize..200,
+        flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..6),
+        cut in any::<usize>(),
+    ) {
+        let t = undique::protocol::table();
+        let f = &t.features[index % t.features.len()];
+        let m = Message::FeatureInfo(FeatureInfoRepr::of(f, 0, t.features.len() as u16));
+        let mut b = vec![0u8; m.buffer_len()];
+        let n = m.emit(&mut b);
+        prop_assert_eq!(n, b.len());
+        for (i, x) in flips {
+            let i = i % n;
+            b[i] ^= x;
+        }
+        b.truncate(n - cut % (n + 1));
+        if let Ok(m) = Message::parse(0x87, &b) {
+            let mut o = vec![0u8; 8192];
+            let k = m.emit(&mut o);
+            prop_assert_eq!(&o[..k], &b[..]);
+        }
     }
 
     /// Arbitrary payloads of every type parse or fail cleanly.

@@ -40,7 +40,7 @@ use common::device_code;
 fn identify_and_features() {
     let (_server, mut c) = start(pattern(32, 16));
     let id = c.identify().unwrap();
-    assert_eq!((id.width, id.height, id.version), (32, 16, (1, 1)));
+    assert_eq!((id.width, id.height, id.version), (32, 16, (1, 2)));
     assert_eq!(id.table_digest, undique::protocol::table().digest());
     assert_eq!(c.get("Width").unwrap(), OwnedValue::Integer(32));
     assert_eq!(c.get("DeviceVendorName").unwrap(), OwnedValue::String("Undique".into()));
@@ -182,4 +182,32 @@ fn robustness() {
     let stats = server.stop().unwrap();
     assert!(stats.rx.frames_dropped >= 4, "{stats:?}");
     assert!(stats.error_replies >= 9, "{stats:?}");
+}
+
+/// A host without `features.toml` builds the whole table from the wire
+/// (DescribeFeature, UGCP 1.2), and it is the device's table.
+#[test]
+fn the_device_describes_its_feature_table() {
+    use undique::protocol::describe::InfoRange;
+    let (_server, mut c) = start(pattern(8, 8));
+    let remote = c.describe_features().unwrap();
+    let t = undique::protocol::table();
+    assert_eq!(remote.len(), t.features.len());
+    let clip = |s: &str| s.char_indices().take_while(|(i, ch)| i + ch.len_utf8() <= 255).map(|(_, ch)| ch).collect::<String>();
+    for (i, (r, f)) in remote.iter().zip(&t.features).enumerate() {
+        assert_eq!((r.index as usize, r.count as usize), (i, t.features.len()));
+        assert_eq!((r.id, r.ty, r.access, r.sfnc), (f.id, f.ty, f.access, f.sfnc), "{}", f.name);
+        assert_eq!((&r.name, &r.unit), (&f.name, &f.unit));
+        assert_eq!(r.description, clip(&f.description), "{}", f.name);
+        let entries: Vec<(u32, String)> = f.entries.iter().map(|e| (e.value, e.name.clone())).collect();
+        assert_eq!(r.entries, entries, "{}", f.name);
+        match r.range {
+            InfoRange::Integer { min, max } => assert_eq!((min, max), f.int_range(), "{}", f.name),
+            InfoRange::Float { min, max } => assert_eq!((min, max), f.float_range(), "{}", f.name),
+            InfoRange::None => assert!(!matches!(f.ty, undique::protocol::FeatureType::Integer | undique::protocol::FeatureType::Float)),
+        }
+    }
+    let e = c.describe_feature(t.features.len() as u16).unwrap_err();
+    assert_eq!(device_code(&e), Some(ErrorCode::OutOfRange), "{e}");
+    common::still_alive(&mut c, 8);
 }

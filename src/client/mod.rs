@@ -160,7 +160,43 @@ enum Reply {
     WriteAck(u16, OwnedValue),
     ExecuteAck(u16),
     Pong(u32),
+    Info(RemoteFeature),
     Error { code: u16, feature: u16, message: String },
+}
+
+/// A feature as the device describes it (DescribeFeature).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RemoteFeature {
+    pub index: u16,
+    pub count: u16,
+    pub id: u16,
+    pub ty: crate::protocol::FeatureType,
+    pub access: crate::protocol::Access,
+    pub sfnc: bool,
+    pub name: String,
+    pub unit: String,
+    pub range: crate::protocol::describe::InfoRange,
+    /// (value, name) of each enumeration entry.
+    pub entries: Vec<(u32, String)>,
+    pub description: String,
+}
+
+impl RemoteFeature {
+    fn from_repr(f: &crate::protocol::describe::FeatureInfoRepr<'_>) -> Self {
+        RemoteFeature {
+            index: f.index,
+            count: f.count,
+            id: f.id,
+            ty: f.ty,
+            access: f.access,
+            sfnc: f.sfnc,
+            name: f.name.to_string(),
+            unit: f.unit.to_string(),
+            range: f.range,
+            entries: f.entries.iter().map(|(v, n)| (v, n.to_string())).collect(),
+            description: f.description.to_string(),
+        }
+    }
 }
 
 /// Most complete frames kept while nobody takes them (older ones are recycled).
@@ -364,6 +400,7 @@ impl<S: Read + Write> Client<S> {
             Message::WriteAck { id, value } => Some(Reply::WriteAck(id, OwnedValue::from_value(&value))),
             Message::ExecuteAck { id } => Some(Reply::ExecuteAck(id)),
             Message::Pong { nonce } => Some(Reply::Pong(nonce)),
+            Message::FeatureInfo(f) => Some(Reply::Info(RemoteFeature::from_repr(&f))),
             Message::Error { code, feature, message } => {
                 Some(Reply::Error { code, feature, message: message.to_string() })
             }
@@ -435,6 +472,26 @@ impl<S: Read + Write> Client<S> {
             Reply::Pong(n) if n == nonce => Ok(()),
             _ => Err(ClientError::UnexpectedReply("Ping")),
         }
+    }
+
+    /// Feature `index` of the device's own table (DescribeFeature, UGCP 1.2).
+    pub fn describe_feature(&mut self, index: u16) -> Result<RemoteFeature, ClientError> {
+        let seq = self.send(&Message::DescribeFeature { index })?;
+        match self.wait_reply(seq, "the FeatureInfo reply")? {
+            Reply::Info(f) if f.index == index => Ok(f),
+            _ => Err(ClientError::UnexpectedReply("DescribeFeature")),
+        }
+    }
+
+    /// The device's whole feature table, read from the wire (no `features.toml` needed).
+    pub fn describe_features(&mut self) -> Result<Vec<RemoteFeature>, ClientError> {
+        let first = self.describe_feature(0)?;
+        let mut all = Vec::with_capacity(first.count as usize);
+        all.push(first);
+        for i in 1..all[0].count {
+            all.push(self.describe_feature(i)?);
+        }
+        Ok(all)
     }
 
     pub fn get_id(&mut self, id: u16) -> Result<OwnedValue, ClientError> {

@@ -7,6 +7,7 @@
 //! many UTF-8 bytes. A feature value is a u8 tag followed by its data
 //! (see [`Value`]). Layouts are specified in `protocols/ugcp.md`.
 
+use super::describe::{self, Entries, FeatureInfoRepr, InfoRange};
 use crate::sensor::GateSpec;
 use std::fmt;
 
@@ -23,11 +24,13 @@ pub mod msg_type {
     pub const EXECUTE: u8 = 0x04;
     pub const TRIGGER: u8 = 0x05;
     pub const PING: u8 = 0x06;
+    pub const DESCRIBE_FEATURE: u8 = 0x07;
     pub const IDENTIFY_REPLY: u8 = 0x81;
     pub const FEATURE_VALUE: u8 = 0x82;
     pub const WRITE_ACK: u8 = 0x83;
     pub const EXECUTE_ACK: u8 = 0x84;
     pub const PONG: u8 = 0x86;
+    pub const FEATURE_INFO: u8 = 0x87;
     pub const FRAME_HEADER: u8 = 0x90;
     pub const FRAME_CHUNK: u8 = 0x91;
     pub const EVENT: u8 = 0xA0;
@@ -175,6 +178,8 @@ pub enum WireError {
     BadBool(u8),
     #[error("string is not UTF-8")]
     BadUtf8,
+    #[error("a FeatureInfo field holds a code the protocol does not define")]
+    BadValue,
 }
 
 /// Device identity (Identify reply).
@@ -227,6 +232,10 @@ pub mod frame_flags {
     pub const SWEEP: u16 = 1 << 3;
     /// Started by a trigger on another link of a rig (a CAN trigger).
     pub const TRIGGER_EXTERNAL: u16 = 1 << 4;
+    /// A free-running frame that started later than its schedule by more
+    /// than a tenth of the frame period (the device was busy or starved of
+    /// CPU); its timestamp is the late start, not the schedule.
+    pub const LATE: u16 = 1 << 5;
 }
 
 impl FrameHeaderRepr {
@@ -274,11 +283,14 @@ pub enum Message<'a> {
     /// Trigger one frame with this gate; `gate_id` comes back in the frame header.
     Trigger { gate_id: u32, gate: GateSpec },
     Ping { nonce: u32 },
+    /// Feature `index` of the device's table (0 … count − 1).
+    DescribeFeature { index: u16 },
     IdentifyReply(DeviceInfo<'a>),
     FeatureValue { id: u16, value: Value<'a> },
     WriteAck { id: u16, value: Value<'a> },
     ExecuteAck { id: u16 },
     Pong { nonce: u32 },
+    FeatureInfo(FeatureInfoRepr<'a>),
     FrameHeader(FrameHeaderRepr),
     FrameChunk { frame_id: u64, offset: u32, data: &'a [u8] },
     Event(EventRepr),
@@ -349,6 +361,33 @@ impl<'a> Rd<'a> {
     }
     fn gate(&mut self) -> Result<GateSpec, WireError> {
         Ok(GateSpec { delay_ps: self.u64()?, width_ps: self.u64()?, rise_ps: self.u32()?, fall_ps: self.u32()? })
+    }
+    fn feature_info(&mut self) -> Result<FeatureInfoRepr<'a>, WireError> {
+        let (index, count, id) = (self.u16()?, self.u16()?, self.u16()?);
+        let ty = describe::type_from_code(self.u8()?).ok_or(WireError::BadValue)?;
+        let access = describe::access_from_code(self.u8()?).ok_or(WireError::BadValue)?;
+        let sfnc = match self.u8()? {
+            0 => false,
+            1 => true,
+            _ => return Err(WireError::BadValue),
+        };
+        let (name, unit) = (self.str8()?, self.str8()?);
+        let range = match self.u8()? {
+            0 => InfoRange::None,
+            1 => InfoRange::Integer { min: self.u64()? as i64, max: self.u64()? as i64 },
+            2 => InfoRange::Float { min: f64::from_bits(self.u64()?), max: f64::from_bits(self.u64()?) },
+            _ => return Err(WireError::BadValue),
+        };
+        let n = self.u8()?;
+        let start = self.b;
+        for _ in 0..n {
+            self.u32()?;
+            self.str8()?;
+        }
+        let bytes = &start[..start.len() - self.b.len()];
+        let entries = Entries::Wire { count: n, bytes };
+        let description = self.str8()?;
+        Ok(FeatureInfoRepr { index, count, id, ty, access, sfnc, name, unit, range, entries, description })
     }
     fn finish(self) -> Result<(), WireError> {
         if self.b.is_empty() {
@@ -432,6 +471,8 @@ impl<'a> Message<'a> {
             Message::Execute { .. } => EXECUTE,
             Message::Trigger { .. } => TRIGGER,
             Message::Ping { .. } => PING,
+            Message::DescribeFeature { .. } => DESCRIBE_FEATURE,
+            Message::FeatureInfo(_) => FEATURE_INFO,
             Message::IdentifyReply(_) => IDENTIFY_REPLY,
             Message::FeatureValue { .. } => FEATURE_VALUE,
             Message::WriteAck { .. } => WRITE_ACK,
@@ -456,6 +497,8 @@ impl<'a> Message<'a> {
             EXECUTE => Message::Execute { id: r.u16()? },
             TRIGGER => Message::Trigger { gate_id: r.u32()?, gate: r.gate()? },
             PING => Message::Ping { nonce: r.u32()? },
+            DESCRIBE_FEATURE => Message::DescribeFeature { index: r.u16()? },
+            FEATURE_INFO => Message::FeatureInfo(r.feature_info()?),
             IDENTIFY_REPLY => Message::IdentifyReply(DeviceInfo {
                 version_major: r.u8()?,
                 version_minor: r.u8()?,
@@ -507,6 +550,15 @@ impl<'a> Message<'a> {
         match self {
             Message::Identify => 0,
             Message::ReadFeature { .. } | Message::Execute { .. } | Message::ExecuteAck { .. } => 2,
+            Message::DescribeFeature { .. } => 2,
+            Message::FeatureInfo(f) => {
+                let range = match f.range {
+                    InfoRange::None => 1,
+                    _ => 17,
+                };
+                let entries: usize = f.entries.iter().take(u8::MAX as usize).map(|(_, n)| 5 + clip(n).len()).sum();
+                9 + [f.name, f.unit, f.description].iter().map(|s| 1 + clip(s).len()).sum::<usize>() + range + 1 + entries
+            }
             Message::WriteFeature { value, .. }
             | Message::FeatureValue { value, .. }
             | Message::WriteAck { value, .. } => 2 + value.wire_len(),
@@ -529,6 +581,36 @@ impl<'a> Message<'a> {
         match self {
             Message::Identify => {}
             Message::ReadFeature { id } | Message::Execute { id } | Message::ExecuteAck { id } => w.u16(*id),
+            Message::DescribeFeature { index } => w.u16(*index),
+            Message::FeatureInfo(f) => {
+                w.u16(f.index);
+                w.u16(f.count);
+                w.u16(f.id);
+                w.u8(describe::type_code(f.ty));
+                w.u8(describe::access_code(f.access));
+                w.u8(u8::from(f.sfnc));
+                w.str8(f.name);
+                w.str8(f.unit);
+                match f.range {
+                    InfoRange::None => w.u8(0),
+                    InfoRange::Integer { min, max } => {
+                        w.u8(1);
+                        w.u64(min as u64);
+                        w.u64(max as u64);
+                    }
+                    InfoRange::Float { min, max } => {
+                        w.u8(2);
+                        w.u64(min.to_bits());
+                        w.u64(max.to_bits());
+                    }
+                }
+                w.u8(f.entries.len() as u8);
+                for (value, name) in f.entries.iter() {
+                    w.u32(value);
+                    w.str8(name);
+                }
+                w.str8(f.description);
+            }
             Message::WriteFeature { id, value }
             | Message::FeatureValue { id, value }
             | Message::WriteAck { id, value } => {

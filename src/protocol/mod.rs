@@ -10,6 +10,7 @@
 
 pub mod can;
 pub mod cobs;
+pub mod describe;
 pub mod features;
 pub mod gige;
 pub mod framing;
@@ -25,7 +26,7 @@ use crate::sensor::PixelFormat;
 
 /// Protocol version this build speaks (also in `protocols/features.toml`).
 pub const VERSION_MAJOR: u8 = 1;
-pub const VERSION_MINOR: u8 = 1;
+pub const VERSION_MINOR: u8 = 2;
 
 /// PFNC code of a pixel format (`UndFloat32` is vendor-specific: bit 31 set).
 pub fn pixel_format_code(f: PixelFormat) -> u32 {

@@ -29,6 +29,7 @@ use crate::protocol::{
     FrameHeaderRepr, Message, Value, WireError, NO_REF, VERSION_MAJOR, VERSION_MINOR,
 };
 use crate::protocol::can::CanRequest;
+use crate::protocol::describe::FeatureInfoRepr;
 use crate::sensor::GateSpec;
 use state::KeyMap;
 use std::collections::VecDeque;
@@ -78,6 +79,8 @@ pub struct ServerStats {
     /// Frames sent to a link that never reached the wire (see
     /// `DatagramDevice::tx_losses`), over all links of a rig.
     pub frames_lost_on_link: u64,
+    /// Free-running frames that started late (frame flag LATE).
+    pub frames_late: u64,
 }
 
 struct Slot {
@@ -458,7 +461,15 @@ impl Core {
             return Ok(());
         }
         let period = Duration::from_secs_f64(1.0 / self.settings.frame_rate_hz.max(1e-3));
-        let (gate, gate_id, flags) = self.next_gate();
+        let (gate, gate_id, mut flags) = self.next_gate();
+        // A frame that starts well after its slot says so, and when.
+        let start = if now - start > period / 10 {
+            flags |= frame_flags::LATE;
+            self.stats.frames_late += 1;
+            now
+        } else {
+            start
+        };
         self.start_frame(out, start, gate, gate_id, flags | frame_flags::FREE_RUN)?;
         // Keep the schedule, but never catch up in a burst after a stall.
         self.acq.next_start = (start + period).max(now);
@@ -640,6 +651,7 @@ impl Core {
             Key::UndRxBytesDropped => int(s.rx.bytes_dropped),
             Key::UndRxSequenceGaps => int(s.rx.seq_gaps),
             Key::UndFramesLostOnLinkCount => int(s.frames_lost_on_link),
+            Key::UndFramesLateCount => int(s.frames_late),
             _ => Value::Integer(0),
         }
     }
@@ -659,6 +671,11 @@ impl Core {
         if version != VERSION_MAJOR {
             let m = "this device speaks protocol version 1";
             return self.error(out, origin, seq, ErrorCode::UnsupportedVersion, NO_FEATURE, m);
+        }
+        // A device → host type is not a request, whatever its payload
+        // (checked before the payload, so that the answer does not depend on it).
+        if ty & 0x80 != 0 {
+            return self.error(out, origin, seq, ErrorCode::UnknownMessage, NO_FEATURE, "not a request: a device-to-host message type");
         }
         let msg = match Message::parse(ty, payload) {
             Ok(m) => m,
@@ -685,6 +702,17 @@ impl Core {
                 out.reply(origin, &Message::IdentifyReply(info), seq)
             }
             Message::Ping { nonce } => out.reply(origin, &Message::Pong { nonce }, seq),
+            Message::DescribeFeature { index } => {
+                let t = table();
+                let count = t.features.len().min(u16::MAX as usize) as u16;
+                match t.features.get(index as usize) {
+                    Some(f) => out.reply(origin, &Message::FeatureInfo(FeatureInfoRepr::of(f, index, count)), seq),
+                    None => {
+                        let m = format!("DescribeFeature index {index}: the table has features 0 to {}", count.saturating_sub(1));
+                        self.error(out, origin, seq, ErrorCode::OutOfRange, NO_FEATURE, &m)
+                    }
+                }
+            }
             Message::ReadFeature { id } => {
                 let Some((key, f)) = self.keys.get(id) else {
                     return self.error(out, origin, seq, ErrorCode::UnknownFeature, id, "no feature with this id");
@@ -793,5 +821,50 @@ impl Core {
                 self.error(out, origin, seq, ErrorCode::UnknownMessage, NO_FEATURE, "not a request")
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::server::source::TestPattern;
+
+    #[derive(Default)]
+    struct Recorder {
+        frames: Vec<FrameHeaderRepr>,
+    }
+
+    impl Outputs for Recorder {
+        fn reply(&mut self, _: Origin, _: &Message<'_>, _: u32) -> Result<(), LinkError> {
+            Ok(())
+        }
+        fn event(&mut self, _: &EventRepr) -> Result<(), LinkError> {
+            Ok(())
+        }
+        fn frame(&mut self, header: &FrameHeaderRepr, _: &[u8]) -> Result<(), LinkError> {
+            self.frames.push(*header);
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_free_running_frame_that_starts_late_says_so() {
+        let mut core = Core::new(vec![Box::new(TestPattern::new(4, 4))], ServerConfig::default(), 4096).unwrap();
+        core.settings.frame_rate_hz = 100.0;
+        core.settings.exposure_us = 0.0;
+        core.settings.readout_us = 0.0;
+        let t0 = Instant::now();
+        core.acq = Acquisition { active: true, t0, busy_until: t0, next_start: t0, frames: 0 };
+        let mut out = Recorder::default();
+        let ms = |n: u64| t0 + Duration::from_millis(n);
+        // On time, 0.9 ms late (under a tenth of the 10 ms period), then 5 ms late.
+        for now in [ms(0), ms(10) + Duration::from_micros(900), ms(25)] {
+            core.free_run(&mut out, now).unwrap();
+            core.send_due(&mut out, now).unwrap();
+        }
+        let got: Vec<(u64, bool)> = out.frames.iter().map(|h| (h.timestamp_ns, h.flags & frame_flags::LATE != 0)).collect();
+        assert_eq!(got, vec![(0, false), (10_000_000, false), (25_000_000, true)]);
+        assert_eq!(core.stats.frames_late, 1);
+        assert_eq!(core.read(Key::UndFramesLateCount), Value::Integer(1));
     }
 }

@@ -39,7 +39,7 @@ keys!(
     UndIntensifierGain, UndNeutralDensity, UndAdcBitDepth, UndFullWellCapacity, UndNoiseEnable,
     UndSceneSelector, UndSceneCount, UndSceneName,
     UndFramesSent, UndOvertriggerCount, UndFramesDroppedCount, UndRxFramesDropped, UndRxBytesDropped, UndRxSequenceGaps,
-    UndFramesLostOnLinkCount,
+    UndFramesLostOnLinkCount, UndFramesLateCount,
 );
 
 impl Key {

@@ -68,6 +68,12 @@ pub fn robustness<S: Read + Write>(c: &mut Client<S>, width: u16) {
     // Unknown message type and wrong version: error replies.
     let seq = c.send_custom(0x42, 1, &[1, 2, 3]).unwrap();
     assert_eq!(device_code(&c.expect_reply(seq).unwrap_err()), Some(ErrorCode::UnknownMessage));
+    // Device → host types are not requests, whatever their payload (§4): an
+    // empty or malformed one too (it was MalformedMessage before 1.2).
+    for (ty, payload) in [(0x81u8, &[][..]), (0x82, &[1][..]), (0x86, &[0, 0, 0, 0][..]), (0xA0, &[][..]), (0xFF, &[9][..])] {
+        let seq = c.send_custom(ty, 1, payload).unwrap();
+        assert_eq!(device_code(&c.expect_reply(seq).unwrap_err()), Some(ErrorCode::UnknownMessage), "type {ty:#04x}");
+    }
     let seq = c.send_custom(0x01, 9, &[]).unwrap();
     assert_eq!(device_code(&c.expect_reply(seq).unwrap_err()), Some(ErrorCode::UnsupportedVersion));
     // Malformed payload (ReadFeature with one byte).
