@@ -7,6 +7,7 @@
 
 pub mod engine;
 pub mod multiscatter;
+pub mod numbers;
 pub mod optics;
 pub mod output;
 pub mod scene;
