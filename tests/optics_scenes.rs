@@ -183,7 +183,7 @@ fn phase_errors_name_field_and_position() {
         r#"{ kind = "mie", distribution = "lognormal", median_radius_um = 1, sigma = 0.9 }"#,
         "cloud[0].phase.sigma",
         "0.9",
-        "> 1",
+        "in (1, 10]",
     );
     assert_invalid(
         "optical_depth = 1.0",

@@ -233,7 +233,8 @@ fn malformed_toml() {
 #[test]
 fn wrong_type() {
     let text = with("pixels = 16", "pixels = \"sixteen\"");
-    assert_syntax(&text, "\"sixteen\"");
+    let e = assert_invalid(&text, "camera.pixels", "\"sixteen\"", 0);
+    assert!(e.to_string().ends_with("expected a whole number, got the text \"sixteen\""), "{e}");
 }
 
 #[test]
@@ -400,9 +401,15 @@ fn phase_function_parameters() {
 
 #[test]
 fn camera_outside_the_range() {
-    // The camera has no position_m (default origin), so the error points at its table.
+    // The camera has no position_m (default origin): the range start the
+    // user wrote is blamed, and the default camera position named.
     let text = with("start_m = 0.0", "start_m = 1.0");
-    assert_invalid(&text, "camera.position_m", "[camera]", 0);
+    let e = assert_invalid(&text, "range.start_m", "1.0", 0);
+    assert!(e.to_string().contains("beyond the camera at z = 0 m (camera.position_m, by default)"), "{e}");
+    // A written position is blamed itself.
+    let text = with("up = [0.0, 1.0, 0.0]", "up = [0.0, 1.0, 0.0]\nposition_m = [0.0, 0.0, -2.5]");
+    let e = assert_invalid(&text, "camera.position_m", "[0.0, 0.0, -2.5]", 0);
+    assert!(e.to_string().contains("before the range start at 0 m (range.start_m)"), "{e}");
 }
 
 #[test]
@@ -441,4 +448,182 @@ fn variance_reduction_settings_are_checked() {
     assert!(!plain.variance_reduction.stratified_emission);
     assert_invalid(&table("volume_aperture_samples = 65"), "variance_reduction.volume_aperture_samples", "65", 0);
     assert_invalid(&table("volume_aperture_samples = -99"), "variance_reduction.volume_aperture_samples", "-99", 0);
+}
+
+// ------------------------------------------------------------ no bad input accepted
+
+/// Asserts an error on `field` at the `nth` `needle` whose message says `says`.
+fn assert_says(text: &str, field: &str, needle: &str, nth: usize, says: &str) -> SceneError {
+    let e = assert_invalid(text, field, needle, nth);
+    assert!(e.to_string().contains(says), "`{e}` should say `{says}`");
+    e
+}
+
+#[test]
+fn lists_of_the_wrong_length() {
+    // serde's fixed-size arrays would silently drop the z of a footprint.
+    let text = with("center_m = [0.0, 0.0]", "center_m = [0.0, 0.0, 5.0]");
+    assert_says(&text, "target[0].center_m", "[0.0, 0.0, 5.0]", 0, "needs 2 numbers [x, y], got 3");
+    let text = with("up = [0.0, 1.0, 0.0]", "up = [0.0, 1.0]");
+    assert_says(&text, "camera.up", "[0.0, 1.0]", 0, "needs 3 numbers [x, y, z], got 2");
+    let text = with("stokes = [1.0, 0.0, 0.0, 0.0]", "stokes = [1.0, 0.0, 0.0, 0.0, 0.0]");
+    assert_says(&text, "source[0].stokes", "[1.0, 0.0, 0.0, 0.0, 0.0]", 0, "needs 4 numbers [I, Q, U, V], got 5");
+}
+
+/// Every value the engine cannot use is refused with the field's interval.
+#[test]
+fn values_out_of_physical_bounds() {
+    let cases: &[(&str, &str, &str, &str, &str)] = &[
+        // (line of BASE, its replacement, field, value, interval in the message)
+        ("extinction_per_m = 0.1", "optical_depth = 1e300", "cloud[0].optical_depth", "1e300", "must be in [0, 1000] (optical depth at most 1000 over the cloud's 5 m), got 1e300"),
+        ("extinction_per_m = 0.1", "extinction_per_m = 250.0", "cloud[0].extinction_per_m", "250.0", "must be in [0, 200] m⁻¹"),
+        ("wavelength_nm = 532.0", "wavelength_nm = 1e308", "source[0].wavelength_nm", "1e308", "must be in [200, 20000] nm, got 1e308"),
+        ("wavelength_nm = 532.0", "wavelength_nm = 100.0", "source[0].wavelength_nm", "100.0", "must be in [200, 20000] nm, got 100"),
+        ("background_m = 20.0", "background_m = 1e30", "range.background_m", "1e30", "must be in [-100000, 100000] m, got 1e30"),
+        ("aperture_diameter_m = 0.05", "aperture_diameter_m = 50.0", "camera.aperture_diameter_m", "50.0", "must be in [5e-6, 0.5] m (f-number 0.1 to 10000 for the focal length of 50 mm"),
+        ("focal_length_mm = 50.0", "focal_length_mm = 1e9", "camera.focal_length_mm", "1e9", "must be in [1, 10000] mm"),
+        ("pulse_energy_j = 1e-3", "pulse_energy_j = 1e200", "source[0].pulse_energy_j", "1e200", "must be in (0, 1000] J"),
+        ("divergence_mrad = 100.0", "divergence_mrad = 100.0\ndelay_ns = 1e12", "source[0].delay_ns", "1e12", "must be in [-10000000, 10000000] ns"),
+        ("radius_m = 0.5", "radius_m = 1e6", "target[0].radius_m", "1e6", "must be in (0, 100000] m"),
+        ("center_m = [0.0, 0.0]", "center_m = [0.0, -1e9]", "target[0].center_m", "[0.0, -1e9]", "y must be in [-100000, 100000] m, got -1e9"),
+        ("up = [0.0, 1.0, 0.0]", "up = [0.0, 1.0, 0.0]\nposition_m = [1e20, 0.0, 0.0]", "camera.position_m", "[1e20", "x must be in [-100000, 100000] m, got 1e20"),
+        ("pixels = 16", "pixels = 16\npolarizer_axis_deg = 1e5", "camera.polarizer_axis_deg", "1e5", "must be in [-360, 360] deg"),
+        ("fov_mrad = 100.0", "pixel_pitch_um = 1e9", "camera.pixel_pitch_um", "1e9", "must be in [0.1, 1000] µm"),
+    ];
+    for (old, new, field, value, says) in cases {
+        let text = with(old, new);
+        assert_says(&text, field, value, 0, says);
+    }
+    let text = format!("{BASE}[medium]\nrefractive_index = 40.0\n");
+    assert_says(&text, "medium.refractive_index", "40.0", 0, "must be in [1, 3], got 40");
+    let text = format!("{BASE}[output]\ntime_span_ns = 1e20\n");
+    assert_says(&text, "output.time_span_ns", "1e20", 0, "must be in (0, 10000000] ns");
+    // Directions may be scaled at will, even hugely.
+    let text = with("direction = [0.0, 0.0, 1.0]\nup", "direction = [0.0, 0.0, 1e300]\nup");
+    assert!(parse_scene_str(&text, FILE).is_ok());
+    let text = with("stokes = [1.0, 0.0, 0.0, 0.0]", "stokes = [1e300, 1e300, 0.0, 0.0]");
+    assert_eq!(parse_scene_str(&text, FILE).expect("valid").sources[0].stokes, [1.0, 1.0, 0.0, 0.0]);
+}
+
+#[test]
+fn messages_speak_of_numbers_and_text_not_rust_types() {
+    let text = with("background_m = 20.0", "background_m = \"0.8\"");
+    let e = assert_says(&text, "range.background_m", "\"0.8\"", 0, "expected a number in metres, got the text \"0.8\"");
+    assert!(!e.to_string().contains("f64"), "{e}");
+    let text = with("g = 0.85", "g = true");
+    assert_says(&text, "cloud[0].phase.g", "true", 0, "expected a number, got true");
+    let text = with("center_m = [0.0, 0.0]", "center_m = [0.0, \"a\"]");
+    assert_says(&text, "target[0].center_m[1]", "\"a\"", 0, "expected a number in metres, got the text \"a\"");
+    let text = with("pixels = 16", "pixels = 99999999999999999999");
+    let e = assert_says(&text, "camera.pixels", "99999999999999999999", 0, "expected a whole number up to 9223372036854775807, got 99999999999999999999");
+    assert!(!e.to_string().contains("i128") && !e.to_string().contains("i64"), "{e}");
+    let text = with("pixels = 16", "pixels = 16.5");
+    assert_says(&text, "camera.pixels", "16.5", 0, "expected a whole number, got the number 16.5");
+    let text = with("height_m = 2.0", "height_m = 99999999999999999999");
+    assert_says(&text, "target[0].height_m", "9999", 0, "expected a number in metres, got the whole number 99999999999999999999");
+}
+
+#[test]
+fn a_key_given_twice_names_both_places() {
+    let text = with("albedo = 0.5\n", "albedo = 0.5\nname = \"post\"\nalbedo = 0.7\n");
+    let e = parse_err(&text);
+    // The background's albedo comes first; the target's two follow.
+    let (line, column) = position_of(&text, "albedo", 2);
+    let (first_line, first_column) = position_of(&text, "albedo", 1);
+    assert_eq!(e.location(), Some((line, column)), "{e}");
+    assert_eq!(e.field(), Some("target[0].albedo"), "{e}");
+    let says = format!("key `albedo` given twice (first at {first_line}:{first_column})");
+    assert!(e.to_string().contains(&says), "`{e}` should say `{says}`");
+    // In an inline table, and a table header given twice.
+    let text = with("g = 0.85 }", "g = 0.85, g = 0.5 }");
+    let e = parse_err(&text);
+    assert_eq!(e.field(), Some("cloud[0].phase.g"), "{e}");
+    assert!(e.to_string().contains("key `g` given twice (first at"), "{e}");
+    let text = format!("{BASE}[camera]\npixels = 8\n");
+    let e = parse_err(&text);
+    assert!(e.to_string().contains("key `camera` given twice (first at 14:2)"), "{e}");
+}
+
+#[test]
+fn scene_files_are_read_with_a_limit() {
+    let dir = tempfile::tempdir().unwrap();
+    let big = dir.path().join("big.toml");
+    let mut text = BASE.to_string();
+    while text.len() <= 1 << 20 {
+        text.push_str("# padding padding padding padding padding padding padding padding\n");
+    }
+    std::fs::write(&big, &text).unwrap();
+    let e = load_scene_file(&big).unwrap_err();
+    assert!(matches!(e, SceneError::Io { .. }), "{e}");
+    assert!(e.to_string().contains("big.toml: scene file is larger than the 1 MiB limit for a scene; "), "{e}");
+    // Just under the limit it loads.
+    std::fs::write(&big, &text[..text.len() - 100]).unwrap();
+    assert!(load_scene_file(&big).is_ok());
+
+    let e = load_scene_file(Path::new("/dev/zero")).unwrap_err();
+    assert!(e.to_string().contains("/dev/zero: a character device, not a scene file"), "{e}");
+    let e = load_scene_file(dir.path()).unwrap_err();
+    assert!(e.to_string().contains("a directory, not a scene file"), "{e}");
+    // A FIFO would block the open: it is refused from its metadata.
+    let fifo = dir.path().join("fifo.toml");
+    nix::unistd::mkfifo(&fifo, nix::sys::stat::Mode::S_IRWXU).unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(load_scene_file(&fifo).map(|_| ()).unwrap_err().to_string()));
+    let shown = rx.recv_timeout(std::time::Duration::from_secs(20)).expect("a FIFO must not block the loader");
+    assert!(shown.contains("a FIFO (named pipe), not a scene file"), "{shown}");
+}
+
+#[test]
+fn a_binary_file_is_not_text() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("binary.toml");
+    std::fs::write(&path, b"name = \"x\"\n[range]\x00\xff\xfe").unwrap();
+    let e = load_scene_file(&path).unwrap_err();
+    assert!(e.to_string().ends_with("binary.toml: not a text file (invalid UTF-8 at byte 19, line 2); a scene file is UTF-8 text"), "{e}");
+}
+
+#[test]
+fn a_device_as_phase_table_is_refused() {
+    let text = with("phase = { kind = \"henyey_greenstein\", g = 0.85 }", "phase = { kind = \"tabulated\", file = \"/dev/zero\" }");
+    assert_says(&text, "cloud[0].phase.file", "\"/dev/zero\"", 0, "a character device, not a phase table");
+}
+
+#[test]
+fn errors_blame_the_field_the_user_wrote() {
+    // No range.start_m: the camera at z = 5 sets it, beyond the background.
+    let text = with("start_m = 0.0\nbackground_m = 20.0", "background_m = 4.0")
+        .replace("up = [0.0, 1.0, 0.0]", "up = [0.0, 1.0, 0.0]\nposition_m = [0.0, 0.0, 5.0]");
+    let e = assert_says(&text, "camera.position_m", "[0.0, 0.0, 5.0]", 0, "the camera at z = 5 m is beyond the background at 4 m (range.background_m)");
+    assert!(!e.to_string().contains("range.start_m"), "{e}");
+    // A camera inside the target, with fog present: the target is named, not the fog.
+    let text = with("start_m = 0.0\n", "")
+        .replace("up = [0.0, 1.0, 0.0]", "up = [0.0, 1.0, 0.0]\nposition_m = [0.0, 0.0, 19.0]");
+    assert_says(&text, "target[0].height_m", "height_m = 2.0", 0, "up to the camera at z = 19 m (camera.position_m)");
+    // Without a camera in the way, fog behind the camera names who set the range start.
+    let text = with("start_m = 0.0\n", "")
+        .replace("height_m = 2.0", "height_m = 0.5")
+        .replace("up = [0.0, 1.0, 0.0]", "up = [0.0, 1.0, 0.0]\nposition_m = [0.0, 0.0, 7.0]");
+    assert_says(&text, "cloud[0].start_m", "5.0", 0, "behind the camera at z = 7 m (camera.position_m), where the range starts; give range.start_m");
+    // A range start that is written and wrong is itself to blame.
+    let text = with("start_m = 0.0", "start_m = 30.0");
+    assert_says(&text, "range.start_m", "30.0", 0, "the range start at 30 m must lie in front of the background at 20 m (range.background_m)");
+}
+
+#[test]
+fn numbers_in_messages_have_no_float_noise() {
+    let text = with("fov_mrad = 100.0", "fov_mrad = 100.0\ngate = { delay_ns = 903.5, width_ns = 0.7 }");
+    let e = assert_says(&text, "camera.gate", "{ delay_ns", 0, "the gate [903.5 ns, 904.2 ns) does not overlap");
+    assert!(!e.to_string().contains("0000000") && !e.to_string().contains("9999999"), "{e}");
+    let text = scene_with_clouds(&[(0.1, 0.7), (0.3, 0.9)]);
+    assert_says(&text, "cloud[1].start_m", "0.3", 0, "overlaps cloud[0] (0.1 m .. 0.7 m)");
+}
+
+#[test]
+fn particle_errors_carry_units() {
+    // Re m = 12 is outside the validated Mie domain.
+    let text = with("phase = { kind = \"henyey_greenstein\", g = 0.85 }", "phase = { kind = \"mie\", radius_um = 2.0, index = \"12\" }");
+    let e = parse_err(&text);
+    assert_eq!(e.field(), Some("cloud[0].phase"), "{e}");
+    let shown = e.to_string();
+    assert!(shown.contains("532 nm") && !shown.contains("scatrs:") && !shown.contains("e-1,"), "{shown}");
 }

@@ -26,6 +26,7 @@ use super::distribution;
 use super::greek;
 use super::phase::{PhaseFunction, PhaseMatrix};
 use super::table::PhaseTable;
+use crate::numbers::fmt_num;
 use crate::scene::{ParticleShape, ParticleSpec, SizeDistribution};
 use num_complex::Complex;
 use scatrs::ensemble::{self, EnsembleOptions, GreekOrder};
@@ -52,6 +53,55 @@ pub enum OpticsError {
     Invalid(String),
     #[error("scatrs: {0}")]
     Scatrs(#[from] scatrs::Error),
+}
+
+/// A scatrs error about a scene's particles in the scene's terms. scatrs
+/// works in µm inside the medium and prints its numbers in full
+/// (`at wavelength 5.318441696582901e-1, radius ...`); the user gave a
+/// vacuum wavelength in nm and radii in µm.
+pub(crate) fn in_scene_terms(e: scatrs::Error, spec: &ParticleSpec) -> OpticsError {
+    let (what, detail) = match &e {
+        scatrs::Error::OutsideValidatedDomain(s) => ("are outside the domain where scatrs' solution is validated", s.clone()),
+        scatrs::Error::InvalidInput(s) => ("cannot be computed", s.clone()),
+        scatrs::Error::NotConverged { achieved, requested } => (
+            "did not converge",
+            format!("relative error {} for {} asked", fmt_num(*achieved), fmt_num(*requested)),
+        ),
+        _ => ("cannot be computed", e.to_string()),
+    };
+    let vacuum_nm = fmt_num(spec.wavelength_m * 1e9);
+    let detail = match at_wavelength_radius(&detail) {
+        Some((medium_um, radius_um, rest)) => format!(
+            "radius {} µm at {vacuum_nm} nm ({} nm in the medium): {}",
+            fmt_num(radius_um),
+            fmt_num(medium_um * 1e3),
+            tidy_numbers(rest)
+        ),
+        None => format!("at {vacuum_nm} nm: {}", tidy_numbers(&detail)),
+    };
+    OpticsError::Invalid(format!("the particles {what}: {detail}"))
+}
+
+/// Splits scatrs' "at wavelength W, radius R: rest" (W, R in µm).
+fn at_wavelength_radius(s: &str) -> Option<(f64, f64, &str)> {
+    let s = s.strip_prefix("at wavelength ")?;
+    let (w, s) = s.split_once(", radius ")?;
+    let (r, rest) = s.split_once(": ")?;
+    Some((w.trim().parse().ok()?, r.trim().parse().ok()?, rest))
+}
+
+/// `s` with every plain number in it printed by [`fmt_num`].
+fn tidy_numbers(s: &str) -> String {
+    s.split(' ')
+        .map(|word| {
+            let core = word.trim_start_matches('(').trim_end_matches([',', ';', ':', ')']);
+            match core.parse::<f64>() {
+                Ok(x) if core.bytes().any(|b| b.is_ascii_digit()) => word.replacen(core, &fmt_num(x), 1),
+                _ => word.to_string(),
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// Efficiencies of one sphere (cross sections over πr²).
@@ -116,7 +166,7 @@ pub fn ensemble_at(spec: &ParticleSpec, mu: &[f64]) -> Result<(EnsembleSummary, 
     let wavelength_um = spec.wavelength_m * 1e6 / spec.medium_index;
     let dist = distribution::to_scatrs(&spec.distribution);
     let options = EnsembleOptions::new().with_rtol(ENSEMBLE_RTOL).with_mu(mu.to_vec());
-    let results = ensemble::compute(&dist, &[wavelength_um], &[m], &options)?;
+    let results = ensemble::compute(&dist, &[wavelength_um], &[m], &options).map_err(|e| in_scene_terms(e, spec))?;
     let r = results.into_iter().next().ok_or_else(|| OpticsError::Invalid("no ensemble result".into()))?;
     let v = &r.values;
     let um2 = 1e-12;
@@ -207,9 +257,10 @@ pub fn check(spec: &ParticleSpec) -> Result<(), OpticsError> {
     let x = size_parameter(spec, hi);
     if x.is_nan() || x > MAX_TABLE_SIZE_PARAMETER {
         return Err(OpticsError::Invalid(format!(
-            "the particles reach size parameter {x:.3e} (radius {:.4} um at {} nm); phase tables are built up to {MAX_TABLE_SIZE_PARAMETER:e}",
-            hi * 1e6,
-            spec.wavelength_m * 1e9
+            "the particles reach size parameter {} (radius {} µm at {} nm); phase tables are built up to {MAX_TABLE_SIZE_PARAMETER:e}",
+            fmt_num(x),
+            fmt_num(hi * 1e6),
+            fmt_num(spec.wavelength_m * 1e9)
         )));
     }
     Ok(())
@@ -249,7 +300,7 @@ fn spheres(spec: &ParticleSpec) -> Result<ParticleOptics, OpticsError> {
         .with_rtol(ENSEMBLE_RTOL)
         .with_greek(GreekOrder::All)
         .with_normalization(Normalization::Normalized);
-    let results = ensemble::compute(&dist, &[wavelength_um], &[m], &options)?;
+    let results = ensemble::compute(&dist, &[wavelength_um], &[m], &options).map_err(|e| in_scene_terms(e, spec))?;
     let r = results.into_iter().next().ok_or_else(|| OpticsError::Invalid("no ensemble result".into()))?;
     let v = &r.values;
     let greek = v.greek.clone().ok_or_else(|| OpticsError::Invalid("no Greek coefficients".into()))?;

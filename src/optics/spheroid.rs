@@ -13,7 +13,8 @@
 //! equal-volume x ≥ 0.3, |m|·x_max ≤ 60, 1.3 ≤ Re m ≤ 3, Im m ≤ 0.5).
 
 use super::distribution;
-use super::mie::{finish, index_text, relative, size_parameter, OpticsError, ParticleOptics, Parts};
+use super::mie::{finish, in_scene_terms, index_text, relative, size_parameter, OpticsError, ParticleOptics, Parts};
+use crate::numbers::fmt_num;
 use crate::scene::{ParticleSpec, SizeDistribution};
 use scatrs::mie::{GreekCoefficients, Normalization};
 use scatrs::tmatrix::{Shape, TMatrix, TMatrixOptions, VALIDATED_DOMAIN};
@@ -31,8 +32,12 @@ pub fn check_node(aspect_ratio: f64, x: f64, m: num_complex::Complex<f64>) -> Re
         return Ok(());
     }
     Err(OpticsError::Invalid(format!(
-        "spheroid of aspect ratio {aspect_ratio}, equal-volume size parameter {x:.4}, relative index {m} is outside \
-         the validated T-matrix domain (aspect ratio 0.2..5, x >= 0.3, |m|*x_max <= 60, 1.3 <= Re m <= 3, Im m <= 0.5)"
+        "spheroid of aspect ratio {}, equal-volume size parameter {}, relative index {}+{}i is outside \
+         the validated T-matrix domain (aspect ratio 0.2..5, x >= 0.3, |m|*x_max <= 60, 1.3 <= Re m <= 3, Im m <= 0.5)",
+        fmt_num(aspect_ratio),
+        fmt_num(x),
+        fmt_num(m.re),
+        fmt_num(m.im)
     )))
 }
 
@@ -52,7 +57,7 @@ pub(crate) fn spheroids(spec: &ParticleSpec, aspect_ratio: f64) -> Result<Partic
     for &(r, w) in &nodes {
         let x = k * r;
         x_max = x_max.max(x);
-        let s = tm.compute(Shape::Spheroid { aspect_ratio }, x, m, &options)?;
+        let s = tm.compute(Shape::Spheroid { aspect_ratio }, x, m, &options).map_err(|e| in_scene_terms(e, spec))?;
         let q = s.efficiencies();
         let area = PI * r * r;
         c_ext += w * q.q_ext * area;

@@ -21,6 +21,7 @@
 
 use super::phase::{PhaseFunction, PhaseMatrix};
 use super::table::PhaseTable;
+use crate::scene::read::{read_text, TextLimit};
 use crate::scene::TabulatedPhase;
 use std::path::Path;
 
@@ -44,9 +45,21 @@ fn err(line: usize, message: impl Into<String>) -> CsvError {
 /// Column order of the stored elements.
 const NAMES: [&str; 6] = ["f11", "f12", "f22", "f33", "f34", "f44"];
 
+/// Largest table file: `MAX_ROWS` rows of the seven columns, printed with
+/// a few digits each, fit in it; a wrong path (`/dev/zero`, a log) is
+/// refused after reading at most this much.
+pub const MAX_FILE_BYTES: u64 = 64 << 20;
+
+const FILE_LIMIT: TextLimit = TextLimit {
+    what: "phase table",
+    purpose: "a tabulated phase function",
+    why: "a table has at most 1000000 rows of angle_deg and up to six elements",
+    limit_bytes: MAX_FILE_BYTES,
+};
+
 /// Reads and checks a CSV phase table; `file` is recorded for messages.
 pub fn load(path: &Path, file: &str) -> Result<TabulatedPhase, CsvError> {
-    let text = std::fs::read_to_string(path).map_err(|e| err(0, format!("cannot read {}: {e}", path.display())))?;
+    let text = read_text(path, FILE_LIMIT).map_err(|e| err(0, e.to_string()))?;
     parse(&text, file)
 }
 

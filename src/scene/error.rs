@@ -5,17 +5,20 @@ use std::path::PathBuf;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
-    #[error("{file}: cannot read scene file: {source}")]
+    /// The file could not be read: missing, not a regular file, larger than
+    /// the limit for a scene, or not UTF-8 text.
+    #[error("{file}: {source}")]
     Io {
         file: PathBuf,
         #[source]
-        source: std::io::Error,
+        source: super::read::ReadError,
     },
-    /// A syntax or schema error found by the TOML deserializer (unknown key,
-    /// wrong type, missing field).
+    /// A syntax or schema error found by the TOML parser (malformed TOML,
+    /// unknown key, missing field) that no field can be named for.
     #[error("{file}:{line}:{column}: {message}")]
     Syntax { file: PathBuf, line: usize, column: usize, message: String },
-    /// A value that parses but is physically or logically invalid.
+    /// A value of the wrong kind (text for a number, a key given twice) or
+    /// one that is physically or logically invalid, with its field.
     #[error("{file}:{line}:{column}: field `{field}`: {message}")]
     Invalid { file: PathBuf, line: usize, column: usize, field: String, message: String },
 }

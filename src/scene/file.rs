@@ -11,17 +11,31 @@
 //! `docs/scene-format.md`.
 
 use super::error::line_column;
+use super::read::{read_text, TextLimit};
+pub(super) use super::rules::{Rule, FRACTION, NON_NEGATIVE, POSITIVE};
+use super::rules::symbol_of;
 use super::spec::{Opt, SceneSpec, S};
 use super::{validate, Scene, SceneError};
+use crate::numbers::fmt_num;
 use glam::DVec3;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
+/// Largest scene file. The example scenes are under 8 KiB; the limit stops a
+/// wrong path (a log, a disk image) from being read and parsed at length.
+pub const MAX_SCENE_BYTES: u64 = 1 << 20;
+
+const SCENE_LIMIT: TextLimit = TextLimit {
+    what: "scene file",
+    purpose: "a scene",
+    why: "a scene is a short TOML text (the examples are under 8 KiB): is this the right file?",
+    limit_bytes: MAX_SCENE_BYTES,
+};
+
 /// Reads and validates the scene file at `path`. The scene name defaults to
 /// the file stem.
 pub fn load_scene_file(path: &Path) -> std::result::Result<Scene, SceneError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| SceneError::Io { file: path.to_path_buf(), source })?;
+    let text = read_text(path, SCENE_LIMIT).map_err(|source| SceneError::Io { file: path.to_path_buf(), source })?;
     parse(&text, path)
 }
 
@@ -33,7 +47,7 @@ pub fn parse_scene_str(text: &str, file_name: &str) -> std::result::Result<Scene
 
 fn parse(text: &str, file: &Path) -> std::result::Result<Scene, SceneError> {
     let ctx = Ctx { text, file };
-    let spec: SceneSpec = toml::from_str(text).map_err(|e| ctx.syntax(&e))?;
+    let spec: SceneSpec = toml::from_str(text).map_err(|e| super::syntax::describe(text, file, &e))?;
     let default_name = file
         .file_stem()
         .map_or_else(|| file.display().to_string(), |s| s.to_string_lossy().into_owned());
@@ -46,18 +60,6 @@ pub(super) type Result<T> = std::result::Result<T, SceneError>;
 /// A byte range in the scene text.
 pub(super) type Span = Range<usize>;
 
-/// A numeric constraint with the wording used in its error message.
-#[derive(Clone, Copy)]
-pub(super) struct Rule {
-    pub ok: fn(f64) -> bool,
-    pub text: &'static str,
-}
-
-pub(super) const FINITE: Rule = Rule { ok: |_| true, text: "a finite number" };
-pub(super) const POSITIVE: Rule = Rule { ok: |x| x > 0.0, text: "> 0" };
-pub(super) const NON_NEGATIVE: Rule = Rule { ok: |x| x >= 0.0, text: ">= 0" };
-pub(super) const FRACTION: Rule = Rule { ok: |x| (0.0..=1.0).contains(&x), text: "in [0, 1]" };
-
 /// The text being parsed and its file name: everything an error needs.
 pub(super) struct Ctx<'a> {
     pub text: &'a str,
@@ -65,16 +67,6 @@ pub(super) struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
-    fn syntax(&self, e: &toml::de::Error) -> SceneError {
-        let (line, column) = e.span().map_or((1, 1), |s| line_column(self.text, s.start));
-        SceneError::Syntax {
-            file: PathBuf::from(self.file),
-            line,
-            column,
-            message: e.message().trim_end().to_string(),
-        }
-    }
-
     /// A validation error pointing at the start of `span`.
     pub fn err(&self, span: Span, field: &str, message: impl Into<String>) -> SceneError {
         let (line, column) = line_column(self.text, span.start);
@@ -90,10 +82,10 @@ impl Ctx<'_> {
     /// A finite number that satisfies `rule`.
     pub fn num(&self, v: &S<f64>, field: &str, rule: Rule) -> Result<f64> {
         let x = *v.get_ref();
-        if x.is_finite() && (rule.ok)(x) {
+        if rule.ok(x) {
             Ok(x)
         } else {
-            Err(self.err(v.span(), field, format!("must be {}, got {x}", rule.text)))
+            Err(self.err(v.span(), field, out_of_range(field, rule, x)))
         }
     }
 
@@ -102,23 +94,55 @@ impl Ctx<'_> {
         v.as_ref().map_or(Ok(default), |v| self.num(v, field, rule))
     }
 
-    /// A vector of finite components.
-    pub fn vec3(&self, v: &S<[f64; 3]>, field: &str) -> Result<DVec3> {
-        let a = *v.get_ref();
-        if a.iter().all(|c| c.is_finite()) {
-            Ok(DVec3::from_array(a))
-        } else {
-            Err(self.err(v.span(), field, format!("components must be finite, got {a:?}")))
+    /// A list of exactly `N` finite numbers, named `names` (`[x, y]`) in
+    /// the message when the count is wrong.
+    pub fn array<const N: usize>(&self, v: &S<Vec<f64>>, field: &str, names: &str) -> Result<[f64; N]> {
+        let list = v.get_ref();
+        let a: [f64; N] = list.as_slice().try_into().map_err(|_| {
+            self.err(v.span(), field, format!("needs {N} numbers {names}, got {}", list.len()))
+        })?;
+        if let Some(c) = a.iter().find(|c| !c.is_finite()) {
+            return Err(self.err(v.span(), field, format!("components must be finite, got {}", fmt_num(*c))));
+        }
+        Ok(a)
+    }
+
+    /// `[x, y]` with each component satisfying `rule`.
+    pub fn vec2(&self, v: &S<Vec<f64>>, field: &str, rule: Rule) -> Result<[f64; 2]> {
+        let a = self.array::<2>(v, field, "[x, y]")?;
+        self.components(v, field, rule, &a, &["x", "y"])?;
+        Ok(a)
+    }
+
+    /// A point `[x, y, z]` with each component satisfying `rule`.
+    pub fn vec3(&self, v: &S<Vec<f64>>, field: &str, rule: Rule) -> Result<DVec3> {
+        let a = self.array::<3>(v, field, "[x, y, z]")?;
+        self.components(v, field, rule, &a, &["x", "y", "z"])?;
+        Ok(DVec3::from_array(a))
+    }
+
+    fn components(&self, v: &S<Vec<f64>>, field: &str, rule: Rule, a: &[f64], names: &[&str]) -> Result<()> {
+        match a.iter().zip(names).find(|(c, _)| !rule.ok(**c)) {
+            Some((c, name)) => {
+                let unit = symbol_of(field);
+                let msg = format!("{name} must be {}, got {}", rule.describe(unit), fmt_num(*c));
+                Err(self.err(v.span(), field, msg))
+            }
+            None => Ok(()),
         }
     }
 
-    pub fn opt_vec3(&self, v: &Opt<[f64; 3]>, field: &str, default: DVec3) -> Result<DVec3> {
-        v.as_ref().map_or(Ok(default), |v| self.vec3(v, field))
+    pub fn opt_vec3(&self, v: &Opt<Vec<f64>>, field: &str, rule: Rule, default: DVec3) -> Result<DVec3> {
+        v.as_ref().map_or(Ok(default), |v| self.vec3(v, field, rule))
     }
 
-    /// A direction: finite, non-zero, returned normalized.
-    pub fn unit(&self, v: &S<[f64; 3]>, field: &str) -> Result<DVec3> {
-        let d = self.vec3(v, field)?;
+    /// A direction: finite, non-zero, returned normalized. Only the
+    /// direction counts, so the components are scaled before the length is
+    /// taken (`[1e300, 0, 0]` must not overflow to an infinite length).
+    pub fn unit(&self, v: &S<Vec<f64>>, field: &str) -> Result<DVec3> {
+        let d = DVec3::from_array(self.array::<3>(v, field, "[x, y, z]")?);
+        let largest = d.abs().max_element();
+        let d = if largest > 0.0 { d / largest } else { d };
         let len = d.length();
         if len > 0.0 && len.is_finite() {
             Ok(d / len)
@@ -127,7 +151,7 @@ impl Ctx<'_> {
         }
     }
 
-    pub fn opt_unit(&self, v: &Opt<[f64; 3]>, field: &str, default: DVec3) -> Result<DVec3> {
+    pub fn opt_unit(&self, v: &Opt<Vec<f64>>, field: &str, default: DVec3) -> Result<DVec3> {
         v.as_ref().map_or(Ok(default), |v| self.unit(v, field))
     }
 
@@ -137,7 +161,7 @@ impl Ctx<'_> {
         if (lo..=hi).contains(&n) {
             Ok(n)
         } else {
-            Err(self.err(v.span(), field, format!("must be an integer in {lo}..={hi}, got {n}")))
+            Err(self.err(v.span(), field, format!("must be a whole number in {lo}..={hi}, got {n}")))
         }
     }
 
@@ -184,6 +208,11 @@ impl Ctx<'_> {
             }
         }
     }
+}
+
+/// "must be in [200, 20000] nm, got 1e308" for `x` outside `rule` in `field`.
+pub(super) fn out_of_range(field: &str, rule: Rule, x: f64) -> String {
+    format!("must be {}, got {}", rule.describe(symbol_of(field)), fmt_num(x))
 }
 
 /// The span of an optional value, for presence checks.

@@ -4,7 +4,10 @@
 pub mod error;
 pub mod file;
 pub mod model;
+pub mod read;
+mod rules;
 mod spec;
+mod syntax;
 mod validate;
 
 pub use error::SceneError;

@@ -6,6 +6,10 @@
 //! can point at the offending text. Units are the ones in the field names;
 //! conversion to SI happens during validation.
 //!
+//! Fixed-length lists (`position_m = [x, y, z]`, `center_m = [x, y]`) are
+//! read as lists of any length and counted during validation: serde's
+//! fixed-size arrays silently drop extra elements of a TOML array.
+//!
 //! Variant-dependent tables (sources, targets, pulses, phase functions) are
 //! flat structs with a `kind`/`shape` discriminator rather than tagged
 //! enums, because `Spanned` does not survive inside internally-tagged enums;
@@ -80,18 +84,18 @@ pub struct SourceSpec {
     pub power_w: Opt<f64>,
     pub pulse: Opt<PulseSpec>,
     pub delay_ns: Opt<f64>,
-    pub stokes: Opt<[f64; 4]>,
-    pub polarization_axis: Opt<[f64; 3]>,
+    pub stokes: Opt<Vec<f64>>,
+    pub polarization_axis: Opt<Vec<f64>>,
     // Beam fields.
-    pub position_m: Opt<[f64; 3]>,
-    pub direction: Opt<[f64; 3]>,
+    pub position_m: Opt<Vec<f64>>,
+    pub direction: Opt<Vec<f64>>,
     pub diameter_m: Opt<f64>,
     pub divergence_mrad: Opt<f64>,
     pub profile: Opt<BeamProfileKind>,
     // Pattern fields.
-    pub center_m: Opt<[f64; 3]>,
-    pub normal: Opt<[f64; 3]>,
-    pub axis_u: Opt<[f64; 3]>,
+    pub center_m: Opt<Vec<f64>>,
+    pub normal: Opt<Vec<f64>>,
+    pub axis_u: Opt<Vec<f64>>,
     pub size_m: Opt<f64>,
     pub pattern: Opt<PatternName>,
     pub period_m: Opt<f64>,
@@ -140,9 +144,9 @@ pub enum PulseShapeKind {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraSpec {
-    pub position_m: Opt<[f64; 3]>,
-    pub direction: Opt<[f64; 3]>,
-    pub up: Opt<[f64; 3]>,
+    pub position_m: Opt<Vec<f64>>,
+    pub direction: Opt<Vec<f64>>,
+    pub up: Opt<Vec<f64>>,
     pub aperture_diameter_m: S<f64>,
     pub focal_length_mm: S<f64>,
     pub focus_distance_m: Opt<f64>,
@@ -271,10 +275,10 @@ pub struct TargetSpec {
     pub name: Opt<String>,
     pub albedo: Opt<f64>,
     pub brdf: Opt<BrdfKind>,
-    pub center_m: Opt<[f64; 2]>,
+    pub center_m: Opt<Vec<f64>>,
     pub radius_m: Opt<f64>,
     pub height_m: Opt<f64>,
-    pub size_m: Opt<[f64; 2]>,
+    pub size_m: Opt<Vec<f64>>,
     pub yaw_deg: Opt<f64>,
     pub rings: Opt<i64>,
     pub radius_step_m: Opt<f64>,

@@ -3,7 +3,9 @@
 //! A Mie or spheroid cloud takes its albedo from the particles and may give
 //! its extinction as a number density of them.
 
-use super::super::file::{span_of, Ctx, Result, Span, FINITE, FRACTION, NON_NEGATIVE};
+use super::super::file::{span_of, Ctx, Result, Span, FRACTION, NON_NEGATIVE};
+use super::super::rules::{COORDINATE_M, MAX_OPTICAL_DEPTH};
+use crate::numbers::fmt_num;
 use super::super::spec::*;
 use super::phase::{phase, PhaseContext};
 use super::*;
@@ -24,7 +26,8 @@ pub(super) fn clouds(
         {
             let msg = format!(
                 "overlaps cloud[{j}] ({} m .. {} m)",
-                clouds[j].z_start_m, clouds[j].z_end_m
+                fmt_num(clouds[j].z_start_m),
+                fmt_num(clouds[j].z_end_m)
             );
             return Err(ctx.err(spec.get_ref().start_m.span(), &format!("{prefix}.start_m"), msg));
         }
@@ -42,18 +45,30 @@ pub(super) fn cloud(
 ) -> Result<Cloud> {
     let c = spec.get_ref();
     let f = |k: &str| format!("{prefix}.{k}");
-    let z_start_m = ctx.num(&c.start_m, &f("start_m"), FINITE)?;
-    let z_end_m = ctx.num(&c.end_m, &f("end_m"), FINITE)?;
+    let z_start_m = ctx.num(&c.start_m, &f("start_m"), COORDINATE_M)?;
+    let z_end_m = ctx.num(&c.end_m, &f("end_m"), COORDINATE_M)?;
     if z_end_m <= z_start_m {
-        let msg = format!("must be greater than start_m ({z_start_m} m), got {z_end_m}");
+        let msg = format!("must be greater than start_m ({} m), got {}", fmt_num(z_start_m), fmt_num(z_end_m));
         return Err(ctx.err(c.end_m.span(), &f("end_m"), msg));
     }
     if z_start_m < range.start_m {
-        let msg = format!("the cloud starts before range.start_m ({} m)", range.start_m);
+        let (start, z) = (fmt_num(range.start_m), fmt_num(z_start_m));
+        let msg = match &range.start_from {
+            None => format!("the cloud starts at {z} m, before the range start at {start} m (range.start_m)"),
+            // The user gave no range start: name what set it.
+            Some(from) => format!(
+                "the cloud starts at {z} m, behind {from}, where the range starts; \
+                 give range.start_m to let a cloud reach behind the camera"
+            ),
+        };
         return Err(ctx.err(c.start_m.span(), &f("start_m"), msg));
     }
     if z_end_m > range.background_m {
-        let msg = format!("the cloud ends beyond range.background_m ({} m)", range.background_m);
+        let msg = format!(
+            "the cloud ends at {} m, beyond the background at {} m (range.background_m)",
+            fmt_num(z_end_m),
+            fmt_num(range.background_m)
+        );
         return Err(ctx.err(c.end_m.span(), &f("end_m"), msg));
     }
     let thickness_m = z_end_m - z_start_m;
@@ -68,8 +83,8 @@ pub(super) fn cloud(
         (Some(p), None) => p.ssa,
         (Some(p), Some(v)) => {
             let msg = format!(
-                "Mie and spheroid clouds take their albedo from the particles (here {:.9}); remove this key",
-                p.ssa
+                "Mie and spheroid clouds take their albedo from the particles (here {}); remove this key",
+                fmt_num(p.ssa)
             );
             return Err(ctx.err(v.span(), &f("single_scattering_albedo"), msg));
         }
@@ -136,8 +151,18 @@ pub(super) fn extinction_profile(
     };
     let value = ctx.num(amplitude, &f(key), NON_NEGATIVE)?;
     let tau = value * tau_per_value;
-    if !tau.is_finite() {
-        return Err(ctx.err(amplitude.span(), &f(key), "is too large"));
+    if !(tau <= MAX_OPTICAL_DEPTH) {
+        // The bound on the value itself, for this cloud's thickness (and particles).
+        let most = MAX_OPTICAL_DEPTH / tau_per_value;
+        let unit = super::super::rules::symbol_of(&f(key)).map_or(String::new(), |u| format!(" {u}"));
+        let msg = format!(
+            "must be in [0, {}]{unit} (optical depth at most {} over the cloud's {} m), got {}",
+            fmt_num(most),
+            fmt_num(MAX_OPTICAL_DEPTH),
+            fmt_num(thickness_m),
+            fmt_num(value)
+        );
+        return Err(ctx.err(amplitude.span(), &f(key), msg));
     }
     let shape = profile_shape(ctx, c, prefix)?;
     let unit = shape(1.0, thickness_m);

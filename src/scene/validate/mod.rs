@@ -18,7 +18,9 @@ use clouds::clouds;
 use phase::PhaseContext;
 use sources::{source, SourceDraft};
 use targets::targets;
-use super::file::{span_of, Ctx, Result, Rule, Span, FINITE, FRACTION, NON_NEGATIVE, POSITIVE};
+use super::file::{span_of, Ctx, Result, Rule, Span, FRACTION};
+use super::rules::{COORDINATE_M, DURATION_NS, TIME_NS, UNIT_INTERVAL_OPEN};
+use crate::numbers::fmt_num;
 use super::spec::*;
 use super::*;
 
@@ -51,6 +53,9 @@ pub(super) fn build_scene(ctx: &Ctx, spec: &SceneSpec, default_name: &str) -> Re
     }
     let range = range(ctx, spec, &camera, &drafts)?;
     let background = background(ctx, spec.background.as_ref(), range.background_m)?;
+    // Targets before clouds: a camera inside a target is the mistake to
+    // report, not the fog the target's camera position leaves behind it.
+    let targets = targets(ctx, &spec.target, range.background_m, camera.position.z)?;
     let phase_context = PhaseContext {
         wavelengths: drafts
             .iter()
@@ -61,7 +66,6 @@ pub(super) fn build_scene(ctx: &Ctx, spec: &SceneSpec, default_name: &str) -> Re
         scene_dir: ctx.file.parent().unwrap_or(std::path::Path::new("")),
     };
     let clouds = clouds(ctx, &spec.cloud, &range, &phase_context)?;
-    let targets = targets(ctx, &spec.target, range.background_m - camera.position.z)?;
     let time_bins = time_bins(ctx, spec.output.as_ref(), &range, &medium, &drafts)?;
     camera.gate = gate(ctx, spec.camera.get_ref().gate.as_ref(), &time_bins)?;
     let sources = drafts.into_iter().map(|d| d.finish(&time_bins)).collect();
@@ -109,8 +113,8 @@ fn medium(ctx: &Ctx, spec: Option<&S<MediumSpec>>) -> Result<Medium> {
     match &spec.refractive_index {
         None => Ok(Medium { name: name.into(), refractive_index: index }),
         Some(n) => {
-            let rule = Rule { ok: |n| n >= 1.0, text: ">= 1" };
-            let n = ctx.num(n, "medium.refractive_index", rule)?;
+            // Gases and liquids up to dense glass; the index sets the speed of light.
+            let n = ctx.num(n, "medium.refractive_index", Rule::closed(1.0, 3.0))?;
             Ok(Medium { name: "custom".into(), refractive_index: n })
         }
     }
@@ -121,6 +125,22 @@ fn medium(ctx: &Ctx, spec: Option<&S<MediumSpec>>) -> Result<Medium> {
 struct RangeLimits {
     start_m: f64,
     background_m: f64,
+    /// Who set the range start when `range.start_m` is not given: "the
+    /// camera at z = 0 m (camera.position_m)".
+    start_from: Option<String>,
+}
+
+/// Something that must lie inside the range: the camera or an emitter.
+struct Placed<'a> {
+    /// "the camera", "source[1]".
+    what: String,
+    z: f64,
+    span: Span,
+    field: &'a str,
+    /// Whether the user wrote the position (else it is a default).
+    written: bool,
+    /// A pattern may lie on the background plane (a pattern painted on it).
+    on_background_ok: bool,
 }
 
 fn range(
@@ -130,49 +150,82 @@ fn range(
     sources: &[SourceDraft],
 ) -> Result<RangeLimits> {
     let r = spec.range.get_ref();
-    let background_m = ctx.num(&r.background_m, "range.background_m", FINITE)?;
-    let lowest = sources.iter().map(|s| s.z_m).fold(camera.position.z, f64::min);
-    let start_m = ctx.opt_num(&r.start_m, "range.start_m", FINITE, lowest)?;
-    let start_span = r.start_m.as_ref().map_or(spec.range.span(), |s| s.span());
-    if start_m >= background_m {
-        let msg = format!("must be less than range.background_m ({background_m} m), got {start_m}");
-        return Err(ctx.err(start_span, "range.start_m", msg));
+    let background_m = ctx.num(&r.background_m, "range.background_m", COORDINATE_M)?;
+    let camera_pos = &spec.camera.get_ref().position_m;
+    let mut placed = vec![Placed {
+        what: "the camera".into(),
+        z: camera.position.z,
+        span: span_of(camera_pos).unwrap_or(spec.camera.span()),
+        field: "camera.position_m",
+        written: camera_pos.is_some(),
+        on_background_ok: false,
+    }];
+    for (i, s) in sources.iter().enumerate() {
+        placed.push(Placed {
+            what: format!("source[{i}]"),
+            z: s.z_m,
+            span: s.z_span.clone(),
+            field: &s.z_field,
+            written: s.z_written,
+            on_background_ok: matches!(s.source.emitter, Emitter::Pattern { .. }),
+        });
     }
-    let camera_span = span_of(&spec.camera.get_ref().position_m).unwrap_or(spec.camera.span());
-    check_in_range(
-        ctx,
-        camera.position.z,
-        camera_span,
-        "camera.position_m",
-        start_m,
-        background_m,
-        false,
-    )?;
-    for s in sources {
-        let pattern = matches!(s.source.emitter, Emitter::Pattern { .. });
-        check_in_range(ctx, s.z_m, s.z_span.clone(), &s.z_field, start_m, background_m, pattern)?;
+    let (start_m, start_from) = match &r.start_m {
+        Some(v) => {
+            let start_m = ctx.num(v, "range.start_m", COORDINATE_M)?;
+            if start_m >= background_m {
+                let msg = format!(
+                    "the range start at {} m must lie in front of the background at {} m (range.background_m)",
+                    fmt_num(start_m),
+                    fmt_num(background_m)
+                );
+                return Err(ctx.err(v.span(), "range.start_m", msg));
+            }
+            (start_m, None)
+        }
+        None => {
+            // The range starts at the nearest of the camera and the emitters.
+            let first = placed.iter().min_by(|a, b| a.z.total_cmp(&b.z)).expect("the camera");
+            let from = format!("{} at z = {} m ({})", first.what, fmt_num(first.z), first.field);
+            (first.z, Some(from))
+        }
+    };
+    for p in &placed {
+        check_in_range(ctx, spec, p, start_m, background_m)?;
     }
-    Ok(RangeLimits { start_m, background_m })
+    Ok(RangeLimits { start_m, background_m, start_from })
 }
 
-/// Emitters and the camera must lie in [start, background); a pattern may
-/// lie on the background plane itself (a pattern painted on it).
-fn check_in_range(
-    ctx: &Ctx,
-    z: f64,
-    span: Span,
-    field: &str,
-    start: f64,
-    background: f64,
-    on_background_ok: bool,
-) -> Result<()> {
-    let beyond = if on_background_ok { z > background } else { z >= background };
-    if z < start || beyond {
-        let msg = format!(
-            "z = {z} m is outside the range [{start} m, {background} m) \
-             (range.start_m .. range.background_m)"
-        );
-        return Err(ctx.err(span, field, msg));
+/// The camera and emitters must lie in [start, background). The error
+/// names the key the user wrote: the position when it was given, else the
+/// range limit that leaves the default position outside.
+fn check_in_range(ctx: &Ctx, spec: &SceneSpec, p: &Placed, start: f64, background: f64) -> Result<()> {
+    let r = spec.range.get_ref();
+    let (z, what, field) = (fmt_num(p.z), &p.what, p.field);
+    let beyond = if p.on_background_ok { p.z > background } else { p.z >= background };
+    if beyond {
+        let bg = fmt_num(background);
+        if !p.written {
+            let msg = format!("the background at {bg} m must lie beyond {what} at z = {z} m ({field}, by default)");
+            return Err(ctx.err(r.background_m.span(), "range.background_m", msg));
+        }
+        let msg = if p.z > background {
+            format!("{what} at z = {z} m is beyond the background at {bg} m (range.background_m)")
+        } else {
+            format!("{what} at z = {z} m is on the background plane (range.background_m = {bg} m); it must be in front of it")
+        };
+        return Err(ctx.err(p.span.clone(), field, msg));
+    }
+    if p.z < start {
+        // Only a written range.start_m can lie beyond the nearest emitter.
+        let start_span = r.start_m.as_ref().map_or(spec.range.span(), |s| s.span());
+        let s = fmt_num(start);
+        if !p.written {
+            let msg = format!("the range starts at {s} m, beyond {what} at z = {z} m ({field}, by default); start it at or before {z} m");
+            return Err(ctx.err(start_span, "range.start_m", msg));
+        }
+        let msg = format!("{what} at z = {z} m is before the range start at {s} m (range.start_m); lower range.start_m to include it");
+        return Err(ctx.err(p.span.clone(), field, msg));
     }
     Ok(())
 }
@@ -204,23 +257,23 @@ fn variance_reduction(ctx: &Ctx, spec: Option<&S<VarianceReductionSpec>>) -> Res
     let Some(spec) = spec else { return Ok(d) };
     let v = spec.get_ref();
     let f = "variance_reduction";
-    let roulette_below = ctx.opt_num(&v.roulette_below, &format!("{f}.roulette_below"), NON_NEGATIVE, d.roulette_below)?;
-    let survival_weight = ctx.opt_num(&v.survival_weight, &format!("{f}.survival_weight"), POSITIVE, d.survival_weight)?;
+    let roulette_below = ctx.opt_num(&v.roulette_below, &format!("{f}.roulette_below"), WEIGHT_FLOOR, d.roulette_below)?;
+    let survival_weight = ctx.opt_num(&v.survival_weight, &format!("{f}.survival_weight"), WEIGHT, d.survival_weight)?;
     let split_above = match &v.split_above {
         // `inf` turns splitting off; TOML spells it `inf`.
         Some(x) if x.get_ref().is_infinite() && *x.get_ref() > 0.0 => f64::INFINITY,
-        other => ctx.opt_num(other, &format!("{f}.split_above"), POSITIVE, d.split_above)?,
+        other => ctx.opt_num(other, &format!("{f}.split_above"), SPLIT_WEIGHT, d.split_above)?,
     };
     let receiver_bias = ctx.opt_num(&v.receiver_bias, &format!("{f}.receiver_bias"), UNIT_INTERVAL_OPEN, d.receiver_bias)?;
     let cone_deg = ctx.opt_num(&v.receiver_cone_deg, &format!("{f}.receiver_cone_deg"), CONE_DEG, d.receiver_cone_half_angle_rad.to_degrees())?;
     if survival_weight < roulette_below {
         let span = v.survival_weight.as_ref().map_or(spec.span(), |s| s.span());
-        return Err(ctx.err(span, &format!("{f}.survival_weight"), format!("must be >= roulette_below ({roulette_below})")));
+        return Err(ctx.err(span, &format!("{f}.survival_weight"), format!("must be >= roulette_below ({})", fmt_num(roulette_below))));
     }
     // Copies of a split photon must not fall back under the roulette line.
     if split_above < 2.0 * survival_weight {
         let span = v.split_above.as_ref().map_or(spec.span(), |s| s.span());
-        return Err(ctx.err(span, &format!("{f}.split_above"), format!("must be >= 2 x survival_weight ({})", 2.0 * survival_weight)));
+        return Err(ctx.err(span, &format!("{f}.split_above"), format!("must be >= 2 x survival_weight ({})", fmt_num(2.0 * survival_weight))));
     }
     let volume_aperture_samples = match &v.volume_aperture_samples {
         Some(k) => ctx.int(k, &format!("{f}.volume_aperture_samples"), 1, 64)? as u32,
@@ -240,8 +293,12 @@ fn variance_reduction(ctx: &Ctx, spec: Option<&S<VarianceReductionSpec>>) -> Res
     })
 }
 
-const UNIT_INTERVAL_OPEN: Rule = Rule { ok: |x| (0.0..1.0).contains(&x), text: "in [0, 1)" };
-const CONE_DEG: Rule = Rule { ok: |x| x > 0.0 && x <= 90.0, text: "in (0, 90]" };
+const CONE_DEG: Rule = Rule::positive_up_to(90.0);
+/// Weights are relative to the launch weight 1 of a photon: a survivor
+/// heavier than 100 photons, or a roulette line above it, only adds noise.
+const WEIGHT: Rule = Rule::positive_up_to(100.0);
+const WEIGHT_FLOOR: Rule = Rule::closed(0.0, 100.0);
+const SPLIT_WEIGHT: Rule = Rule::positive_up_to(1e6);
 
 // ---------------------------------------------------------------- time
 
@@ -254,21 +311,22 @@ fn time_bins(
 ) -> Result<TimeBinning> {
     let empty = OutputSpec { time_start_ns: None, time_bin_ns: None, time_span_ns: None };
     let o = spec.map_or(&empty, |s| s.get_ref());
-    let start_s = ctx.opt_num(&o.time_start_ns, "output.time_start_ns", FINITE, 0.0)? * NS;
+    let start_s = ctx.opt_num(&o.time_start_ns, "output.time_start_ns", TIME_NS, 0.0)? * NS;
     let span_s = match &o.time_span_ns {
-        Some(s) => ctx.num(s, "output.time_span_ns", POSITIVE)? * NS,
+        Some(s) => ctx.num(s, "output.time_span_ns", DURATION_NS)? * NS,
         None => default_span_s(range, medium, sources),
     };
     let (bin_width_s, bins) = match &o.time_bin_ns {
         None => (span_s / DEFAULT_TIME_BINS as f64, DEFAULT_TIME_BINS),
         Some(b) => {
-            let width_s = ctx.num(b, "output.time_bin_ns", POSITIVE)? * NS;
+            let width_s = ctx.num(b, "output.time_bin_ns", DURATION_NS)? * NS;
             // Round up to whole bins; the slack absorbs decimal rounding (800/0.1).
             let n = (span_s / width_s * (1.0 - 1e-12)).ceil();
             if !(1.0..=MAX_TIME_BINS as f64).contains(&n) {
                 let msg = format!(
-                    "gives {n} time bins over {} ns; 1..={MAX_TIME_BINS} allowed",
-                    span_s / NS
+                    "gives {} time bins over {} ns; 1..={MAX_TIME_BINS} allowed",
+                    fmt_num(n),
+                    fmt_num(span_s / NS)
                 );
                 return Err(ctx.err(b.span(), "output.time_bin_ns", msg));
             }

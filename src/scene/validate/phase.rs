@@ -4,6 +4,8 @@
 //! since their cross sections and single-scattering albedo feed the cloud.
 
 use super::super::file::{span_of, Ctx, Result, Rule, Span, FRACTION, POSITIVE};
+use super::super::rules::{Bound, RADIUS_UM, SHAPE_PARAMETER, WAVELENGTH_NM};
+use crate::numbers::fmt_num;
 use super::super::spec::*;
 use super::*;
 use crate::optics::fournier_forand::FournierForand;
@@ -12,7 +14,13 @@ use crate::optics::{tabulated, water_index};
 use std::path::Path;
 use std::sync::Arc;
 
-const G_RULE: Rule = Rule { ok: |g| g > -1.0 && g < 1.0, text: "in (-1, 1)" };
+const G_RULE: Rule = Rule::new(Bound::Open(-1.0), Bound::Open(1.0));
+const OPEN_UNIT: Rule = Rule::new(Bound::Open(0.0), Bound::Open(1.0));
+/// scatrs' T-matrix is validated for aspect ratios 1/5 to 5.
+const ASPECT_RATIO: Rule = Rule::closed(0.2, 5.0);
+/// A geometric standard deviation: 1 is monodisperse; 10 spans 4 decades.
+const SIGMA: Rule = Rule::new(Bound::Open(1.0), Bound::Closed(10.0));
+const STD_DEV_UM: Rule = Rule::positive_up_to(1e3);
 
 /// What a phase table needs from the rest of the scene.
 pub(super) struct PhaseContext<'a> {
@@ -71,7 +79,7 @@ pub(super) fn phase(
             forward_weight: need(&p.forward_weight, "forward_weight", FRACTION)?,
         },
         PhaseKind::Rayleigh => {
-            let rule = Rule { ok: |d| (0.0..0.5).contains(&d), text: "in [0, 0.5)" };
+            let rule = Rule::new(Bound::Closed(0.0), Bound::Open(0.5));
             PhaseSpec::Rayleigh { depolarization: ctx.opt_num(&p.depolarization, &f("depolarization"), rule, 0.0)? }
         }
         PhaseKind::FournierForand => fournier_forand(ctx, spec, &prefix)?,
@@ -149,18 +157,18 @@ fn fournier_forand(ctx: &Ctx, spec: &S<PhaseSpecRaw>, prefix: &str) -> Result<Ph
                 "give either `backscatter_fraction` or `particle_index` and `junge_slope`, not both",
             ));
         }
-        let value = ctx.num(b, &f("backscatter_fraction"), Rule { ok: |b| b > 0.0 && b < 1.0, text: "in (0, 1)" })?;
+        let value = ctx.num(b, &f("backscatter_fraction"), OPEN_UNIT)?;
         let (n, mu) = FournierForand::from_backscatter_fraction(value).ok_or_else(|| {
             let top = FournierForand::new(FournierForand::mobley_index(5.0), 5.0).backscatter_fraction();
-            ctx.err(b.span(), &f("backscatter_fraction"), format!("must be in (0, {top:.4}], the range of junge_slope 3..5 on n = 1.01 + 0.1542 (mu - 3), got {value}"))
+            ctx.err(b.span(), &f("backscatter_fraction"), format!("must be in (0, {top:.4}], the range of junge_slope 3..5 on n = 1.01 + 0.1542 (mu - 3), got {}", fmt_num(value)))
         })?;
         return Ok(PhaseSpec::FournierForand { particle_index: n, junge_slope: mu });
     }
     let what = "Fournier-Forand phase functions without backscatter_fraction";
     let n = p.particle_index.as_ref().ok_or_else(|| ctx.missing(spec.span(), prefix, "particle_index", what))?;
     let mu = p.junge_slope.as_ref().ok_or_else(|| ctx.missing(spec.span(), prefix, "junge_slope", what))?;
-    let particle_index = ctx.num(n, &f("particle_index"), Rule { ok: |n| n > 1.0 && n <= 1.5, text: "in (1, 1.5]" })?;
-    let junge_slope = ctx.num(mu, &f("junge_slope"), Rule { ok: |m| m > 3.0 && m <= 5.0, text: "in (3, 5]" })?;
+    let particle_index = ctx.num(n, &f("particle_index"), Rule::new(Bound::Open(1.0), Bound::Closed(1.5)))?;
+    let junge_slope = ctx.num(mu, &f("junge_slope"), Rule::new(Bound::Open(3.0), Bound::Closed(5.0)))?;
     Ok(PhaseSpec::FournierForand { particle_index, junge_slope })
 }
 
@@ -175,14 +183,14 @@ fn particles(
     let p = spec.get_ref();
     let f = |k: &str| format!("{prefix}.{k}");
     let wavelength_m = match &p.wavelength_nm {
-        Some(w) => ctx.num(w, &f("wavelength_nm"), POSITIVE)? * 1e-9,
+        Some(w) => ctx.num(w, &f("wavelength_nm"), WAVELENGTH_NM)? * 1e-9,
         None => {
             let first = pc.wavelengths.first().map_or(0.0, |w| w.0);
             if let Some(other) = pc.wavelengths.iter().find(|w| w.0 != first) {
                 let msg = format!(
                     "the sources have different wavelengths ({} nm, {} nm at {}); give `wavelength_nm` for the particles",
-                    first * 1e9,
-                    other.0 * 1e9,
+                    fmt_num(first * 1e9),
+                    fmt_num(other.0 * 1e9),
                     other.1
                 );
                 return Err(ctx.err(spec.span(), prefix, msg));
@@ -200,7 +208,7 @@ fn particles(
     })?;
     let shape = if spheroid {
         let a = p.aspect_ratio.as_ref().ok_or_else(|| ctx.missing(spec.span(), prefix, "aspect_ratio", "spheroids"))?;
-        ParticleShape::Spheroid { aspect_ratio: ctx.num(a, &f("aspect_ratio"), POSITIVE)? }
+        ParticleShape::Spheroid { aspect_ratio: ctx.num(a, &f("aspect_ratio"), ASPECT_RATIO)? }
     } else {
         ParticleShape::Sphere
     };
@@ -251,31 +259,30 @@ fn distribution(ctx: &Ctx, spec: &S<PhaseSpecRaw>, prefix: &str) -> Result<SizeD
         let v = v.as_ref().ok_or_else(|| ctx.missing(spec.span(), prefix, key, what))?;
         ctx.num(v, &f(key), rule)
     };
-    let above_one = Rule { ok: |s| s > 1.0, text: "> 1" };
     Ok(match kind {
         DistributionKind::Monodisperse => {
-            SizeDistribution::Monodisperse { radius_m: need(&p.radius_um, "radius_um", POSITIVE)? / 1e6 }
+            SizeDistribution::Monodisperse { radius_m: need(&p.radius_um, "radius_um", RADIUS_UM)? / 1e6 }
         }
         DistributionKind::Normal => SizeDistribution::Normal {
-            mean_radius_m: need(&p.mean_radius_um, "mean_radius_um", POSITIVE)? / 1e6,
-            std_dev_m: need(&p.std_dev_um, "std_dev_um", POSITIVE)? / 1e6,
+            mean_radius_m: need(&p.mean_radius_um, "mean_radius_um", RADIUS_UM)? / 1e6,
+            std_dev_m: need(&p.std_dev_um, "std_dev_um", STD_DEV_UM)? / 1e6,
         },
         DistributionKind::Lognormal => SizeDistribution::LogNormal {
-            median_radius_m: need(&p.median_radius_um, "median_radius_um", POSITIVE)? / 1e6,
-            sigma: need(&p.sigma, "sigma", above_one)?,
+            median_radius_m: need(&p.median_radius_um, "median_radius_um", RADIUS_UM)? / 1e6,
+            sigma: need(&p.sigma, "sigma", SIGMA)?,
         },
         DistributionKind::Gamma => SizeDistribution::Gamma {
-            effective_radius_m: need(&p.effective_radius_um, "effective_radius_um", POSITIVE)? / 1e6,
+            effective_radius_m: need(&p.effective_radius_um, "effective_radius_um", RADIUS_UM)? / 1e6,
             effective_variance: need(
                 &p.effective_variance,
                 "effective_variance",
-                Rule { ok: |b| b > 0.0 && b < 0.5, text: "in (0, 0.5)" },
+                Rule::new(Bound::Open(0.0), Bound::Open(0.5)),
             )?,
         },
         DistributionKind::ModifiedGamma => SizeDistribution::ModifiedGamma {
-            mode_radius_m: need(&p.mode_radius_um, "mode_radius_um", POSITIVE)? / 1e6,
-            alpha: need(&p.alpha, "alpha", POSITIVE)?,
-            gamma: need(&p.gamma, "gamma", POSITIVE)?,
+            mode_radius_m: need(&p.mode_radius_um, "mode_radius_um", RADIUS_UM)? / 1e6,
+            alpha: need(&p.alpha, "alpha", SHAPE_PARAMETER)?,
+            gamma: need(&p.gamma, "gamma", SHAPE_PARAMETER)?,
         },
         DistributionKind::Bilognormal => {
             let modes = p.modes.as_ref().ok_or_else(|| ctx.missing(spec.span(), prefix, "modes", what))?;
@@ -288,8 +295,8 @@ fn distribution(ctx: &Ctx, spec: &S<PhaseSpecRaw>, prefix: &str) -> Result<SizeD
                 let g = |k: &str| format!("{prefix}.modes[{j}].{k}");
                 Ok(LogNormalMode {
                     weight: ctx.num(&m.weight, &g("weight"), POSITIVE)?,
-                    median_radius_m: ctx.num(&m.median_radius_um, &g("median_radius_um"), POSITIVE)? / 1e6,
-                    sigma: ctx.num(&m.sigma, &g("sigma"), above_one)?,
+                    median_radius_m: ctx.num(&m.median_radius_um, &g("median_radius_um"), RADIUS_UM)? / 1e6,
+                    sigma: ctx.num(&m.sigma, &g("sigma"), SIGMA)?,
                 })
             };
             let (mut a, mut b) = (mode(0)?, mode(1)?);

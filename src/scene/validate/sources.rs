@@ -1,7 +1,11 @@
 //! `[[source]]` tables: beams and emitting patterns, pulses, energy and
 //! polarization.
 
-use super::super::file::{span_of, Ctx, Result, Rule, Span, FINITE, NON_NEGATIVE, POSITIVE};
+use super::super::file::{span_of, Ctx, Result, Rule, Span};
+use super::super::rules::{
+    Bound, COORDINATE_M, DURATION_NS, ENERGY_J, LENGTH_M, POWER_W, TIME_NS, WAVELENGTH_NM,
+};
+use crate::numbers::fmt_num;
 use super::super::spec::*;
 use super::*;
 use super::camera::perpendicular_part;
@@ -19,6 +23,8 @@ pub(super) struct SourceDraft {
     pub(super) z_m: f64,
     pub(super) z_span: Span,
     pub(super) z_field: String,
+    /// Whether the position was written (a beam defaults to the camera's).
+    pub(super) z_written: bool,
 }
 
 impl SourceDraft {
@@ -47,7 +53,7 @@ impl SourceDraft {
 pub(super) fn source(ctx: &Ctx, spec: &S<SourceSpec>, prefix: &str, camera: &Camera) -> Result<SourceDraft> {
     let s = spec.get_ref();
     let f = |k: &str| format!("{prefix}.{k}");
-    let wavelength_m = ctx.num(&s.wavelength_nm, &f("wavelength_nm"), POSITIVE)? * NM;
+    let wavelength_m = ctx.num(&s.wavelength_nm, &f("wavelength_nm"), WAVELENGTH_NM)? * NM;
     let (pulse, continuous) = pulse(ctx, s.pulse.as_ref(), prefix)?;
     let (energy_j, power_w) = energy(ctx, spec, prefix, continuous)?;
     let delay_s = match (&s.delay_ns, continuous) {
@@ -58,7 +64,7 @@ pub(super) fn source(ctx: &Ctx, spec: &S<SourceSpec>, prefix: &str, camera: &Cam
                 "continuous emission covers the whole time window; remove `delay_ns`",
             ))
         }
-        (d, false) => ctx.opt_num(d, &f("delay_ns"), FINITE, 0.0)? * NS,
+        (d, false) => ctx.opt_num(d, &f("delay_ns"), TIME_NS, 0.0)? * NS,
         (None, true) => 0.0,
     };
     let stokes = stokes(ctx, &s.stokes, &f("stokes"))?;
@@ -74,6 +80,7 @@ pub(super) fn source(ctx: &Ctx, spec: &S<SourceSpec>, prefix: &str, camera: &Cam
     };
     let z_span = span_of(z_key).unwrap_or(spec.span());
     let z_field = f(z_name);
+    let z_written = z_key.is_some();
     check_polarization_axis(ctx, spec, prefix, &emitter, polarization_axis)?;
     Ok(SourceDraft {
         source: Source {
@@ -90,8 +97,13 @@ pub(super) fn source(ctx: &Ctx, spec: &S<SourceSpec>, prefix: &str, camera: &Cam
         z_m,
         z_span,
         z_field,
+        z_written,
     })
 }
+
+/// A beam leaves its laser through at most a 10 m disk (a beam expander
+/// of the largest telescopes); 0 is a point source.
+const BEAM_DIAMETER_M: Rule = Rule::closed(0.0, 10.0);
 
 /// The pulse shape and whether emission is continuous (the shape of a
 /// continuous source is filled in once the time window is known).
@@ -106,7 +118,7 @@ pub(super) fn pulse(ctx: &Ctx, spec: Option<&S<PulseSpec>>, prefix: &str) -> Res
     match p.shape.get_ref() {
         PulseShapeKind::Gaussian => {
             ctx.reject(&prefix, "Gaussian pulses", &[width])?;
-            let fwhm_s = ctx.opt_num(&p.fwhm_ns, &format!("{prefix}.fwhm_ns"), POSITIVE, 1.0)? * NS;
+            let fwhm_s = ctx.opt_num(&p.fwhm_ns, &format!("{prefix}.fwhm_ns"), DURATION_NS, 1.0)? * NS;
             Ok((PulseShape::Gaussian { fwhm_s }, false))
         }
         PulseShapeKind::Rectangular => {
@@ -114,7 +126,7 @@ pub(super) fn pulse(ctx: &Ctx, spec: Option<&S<PulseSpec>>, prefix: &str) -> Res
             let w = p.width_ns.as_ref().ok_or_else(|| {
                 ctx.missing(spec.span(), &prefix, "width_ns", "rectangular pulses")
             })?;
-            let width_s = ctx.num(w, &format!("{prefix}.width_ns"), POSITIVE)? * NS;
+            let width_s = ctx.num(w, &format!("{prefix}.width_ns"), DURATION_NS)? * NS;
             Ok((PulseShape::Rectangular { width_s }, false))
         }
         PulseShapeKind::Continuous => {
@@ -141,10 +153,10 @@ pub(super) fn energy(
     )?;
     match (&s.pulse_energy_j, &s.power_w) {
         (Some(e), _) if by_energy => {
-            Ok((ctx.num(e, &format!("{prefix}.pulse_energy_j"), POSITIVE)?, None))
+            Ok((ctx.num(e, &format!("{prefix}.pulse_energy_j"), ENERGY_J)?, None))
         }
         (_, Some(p)) if continuous => {
-            Ok((0.0, Some(ctx.num(p, &format!("{prefix}.power_w"), POSITIVE)?)))
+            Ok((0.0, Some(ctx.num(p, &format!("{prefix}.power_w"), POWER_W)?)))
         }
         (_, Some(p)) => Err(ctx.err(
             p.span(),
@@ -159,19 +171,21 @@ pub(super) fn energy(
 
 /// Normalized Stokes vector [1, q, u, v]; the degree of polarization may
 /// exceed 1 by rounding only, and is then clamped to 1.
-pub(super) fn stokes(ctx: &Ctx, v: &Opt<[f64; 4]>, field: &str) -> Result<[f64; 4]> {
+pub(super) fn stokes(ctx: &Ctx, v: &Opt<Vec<f64>>, field: &str) -> Result<[f64; 4]> {
     let Some(v) = v else {
         return Ok([1.0, 0.0, 0.0, 0.0]);
     };
-    let [i, q, u, w] = *v.get_ref();
+    let raw = ctx.array::<4>(v, field, "[I, Q, U, V]")?;
+    // Only the ratios count: scaling by the largest component keeps
+    // Q² + U² + V² from overflowing for huge (but valid) values.
+    let largest = raw.iter().fold(0.0f64, |m, c| m.max(c.abs()));
+    let [i, q, u, w] = if largest > 0.0 { raw.map(|c| c / largest) } else { raw };
     let dop_abs = (q * q + u * u + w * w).sqrt();
-    let valid = [i, q, u, w].iter().all(|c| c.is_finite())
-        && i > 0.0
-        && dop_abs <= i * (1.0 + STOKES_TOLERANCE);
-    if !valid {
+    if !(i > 0.0 && dop_abs <= i * (1.0 + STOKES_TOLERANCE)) {
+        let shown: Vec<String> = raw.iter().map(|c| fmt_num(*c)).collect();
         let msg = format!(
-            "non-normalisable Stokes vector {:?}: needs I > 0 and sqrt(Q²+U²+V²) <= I",
-            [i, q, u, w]
+            "non-normalisable Stokes vector [{}]: needs I > 0 and sqrt(Q²+U²+V²) <= I",
+            shown.join(", ")
         );
         return Err(ctx.err(v.span(), field, msg));
     }
@@ -197,10 +211,10 @@ pub(super) fn beam(ctx: &Ctx, spec: &S<SourceSpec>, prefix: &str, camera: &Camer
         ],
     )?;
     // Unset position/direction/divergence make a coaxial flash that fills the FOV.
-    let position = ctx.opt_vec3(&s.position_m, &f("position_m"), camera.position)?;
+    let position = ctx.opt_vec3(&s.position_m, &f("position_m"), COORDINATE_M, camera.position)?;
     let direction = ctx.opt_unit(&s.direction, &f("direction"), camera.forward)?;
-    let diameter_m = ctx.opt_num(&s.diameter_m, &f("diameter_m"), NON_NEGATIVE, 0.0)?;
-    let rule = Rule { ok: |x| (0.0..PI * 1000.0).contains(&x), text: "in [0, pi*1000)" };
+    let diameter_m = ctx.opt_num(&s.diameter_m, &f("diameter_m"), BEAM_DIAMETER_M, 0.0)?;
+    let rule = Rule::new(Bound::Closed(0.0), Bound::Open(PI * 1000.0));
     let divergence_rad = match &s.divergence_mrad {
         Some(d) => ctx.num(d, &f("divergence_mrad"), rule)? * 1e-3,
         None => camera.fov_rad(),
@@ -229,7 +243,7 @@ pub(super) fn pattern(ctx: &Ctx, spec: &S<SourceSpec>, prefix: &str) -> Result<E
     let what = "pattern sources";
     let c =
         s.center_m.as_ref().ok_or_else(|| ctx.missing(spec.span(), prefix, "center_m", what))?;
-    let center = ctx.vec3(c, &f("center_m"))?;
+    let center = ctx.vec3(c, &f("center_m"), COORDINATE_M)?;
     let normal = ctx.opt_unit(&s.normal, &f("normal"), DVec3::NEG_Z)?;
     let axis_raw = ctx.opt_unit(&s.axis_u, &f("axis_u"), DVec3::X)?;
     let axis_u = perpendicular_part(axis_raw, normal).ok_or_else(|| {
@@ -237,9 +251,9 @@ pub(super) fn pattern(ctx: &Ctx, spec: &S<SourceSpec>, prefix: &str) -> Result<E
         ctx.err(span, &f("axis_u"), "must not be parallel to the pattern normal")
     })?;
     let size = s.size_m.as_ref().ok_or_else(|| ctx.missing(spec.span(), prefix, "size_m", what))?;
-    let size_m = ctx.num(size, &f("size_m"), POSITIVE)?;
+    let size_m = ctx.num(size, &f("size_m"), LENGTH_M)?;
     let pattern = pattern_kind(ctx, s, prefix)?;
-    let rule = Rule { ok: |x| x > 0.0 && x <= 90.0, text: "in (0, 90]" };
+    let rule = Rule::positive_up_to(90.0);
     let half =
         ctx.opt_num(&s.emission_half_angle_deg, &f("emission_half_angle_deg"), rule, 90.0)?;
     Ok(Emitter::Pattern {
@@ -269,7 +283,7 @@ pub(super) fn pattern_kind(ctx: &Ctx, s: &SourceSpec, prefix: &str) -> Result<Pa
                 .period_m
                 .as_ref()
                 .ok_or_else(|| ctx.missing(table, prefix, "period_m", "bar patterns"))?;
-            Ok(PatternKind::Bars { period_m: ctx.num(p, &f("period_m"), POSITIVE)? })
+            Ok(PatternKind::Bars { period_m: ctx.num(p, &f("period_m"), LENGTH_M)? })
         }
         PatternName::Radial => {
             ctx.reject(prefix, "the radial pattern", &[period])?;

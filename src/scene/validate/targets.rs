@@ -1,16 +1,19 @@
 //! `[[target]]` tables: cylinders, boxes and the patterned kinds, expanded
 //! into primitives.
 
-use super::super::file::{span_of, Ctx, Result, Span, FINITE, FRACTION, POSITIVE};
+use super::super::file::{span_of, Ctx, Result, Span, FRACTION};
+use super::super::rules::{ANGLE_DEG, COORDINATE_M, LENGTH_M};
+use crate::numbers::fmt_num;
 use super::super::spec::*;
 use super::*;
 
-pub(super) fn targets(ctx: &Ctx, specs: &[S<TargetSpec>], max_height_m: f64) -> Result<Vec<Target>> {
+/// The targets, which must stay in front of the camera at `camera_z_m`.
+pub(super) fn targets(ctx: &Ctx, specs: &[S<TargetSpec>], background_m: f64, camera_z_m: f64) -> Result<Vec<Target>> {
     let mut targets = Vec::with_capacity(specs.len());
     let mut primitives = 0usize;
     for (i, spec) in specs.iter().enumerate() {
         let prefix = format!("target[{i}]");
-        let target = target(ctx, spec, &prefix, max_height_m)?;
+        let target = target(ctx, spec, &prefix, background_m, camera_z_m)?;
         primitives += target.primitives.len();
         if primitives > MAX_PRIMITIVES {
             let (field, span) = count_field(spec, &prefix);
@@ -56,7 +59,13 @@ pub(super) fn target_keys(t: &TargetSpec) -> [KindKey; 12] {
     ]
 }
 
-pub(super) fn target(ctx: &Ctx, spec: &S<TargetSpec>, prefix: &str, max_height_m: f64) -> Result<Target> {
+pub(super) fn target(
+    ctx: &Ctx,
+    spec: &S<TargetSpec>,
+    prefix: &str,
+    background_m: f64,
+    camera_z_m: f64,
+) -> Result<Target> {
     let t = spec.get_ref();
     let kind = *t.kind.get_ref();
     let (column, what) = match kind {
@@ -68,7 +77,7 @@ pub(super) fn target(ctx: &Ctx, spec: &S<TargetSpec>, prefix: &str, max_height_m
     let foreign: Vec<_> =
         target_keys(t).into_iter().filter(|k| !k.2[column]).map(|k| (k.0, k.1)).collect();
     ctx.reject(prefix, what, &foreign)?;
-    let g = TargetGeometry { ctx, spec, prefix, what, max_height_m };
+    let g = TargetGeometry { ctx, spec, prefix, what, background_m, camera_z_m };
     let primitives = match kind {
         TargetKind::Cylinder => vec![g.cylinder()?],
         TargetKind::Box => vec![g.box_()?],
@@ -89,8 +98,10 @@ pub(super) struct TargetGeometry<'a> {
     spec: &'a S<TargetSpec>,
     prefix: &'a str,
     what: &'a str,
-    /// Distance from the camera to the background: no target may reach it.
-    max_height_m: f64,
+    /// z of the background plane the targets stand on.
+    background_m: f64,
+    /// z of the camera: no target may reach it.
+    camera_z_m: f64,
 }
 
 impl TargetGeometry<'_> {
@@ -106,38 +117,41 @@ impl TargetGeometry<'_> {
         v.as_ref().ok_or_else(|| self.ctx.missing(self.spec.span(), self.prefix, key, self.what))
     }
 
+    /// A required length: radius, width, period, step.
     fn positive(&self, v: &Opt<f64>, key: &str) -> Result<f64> {
-        self.ctx.num(self.required(v, key)?, &self.field(key), POSITIVE)
+        self.ctx.num(self.required(v, key)?, &self.field(key), LENGTH_M)
     }
 
     fn angle(&self, v: &Opt<f64>, key: &str) -> Result<f64> {
-        Ok(self.ctx.opt_num(v, &self.field(key), FINITE, 0.0)?.to_radians())
+        Ok(self.ctx.opt_num(v, &self.field(key), ANGLE_DEG, 0.0)?.to_radians())
     }
 
     fn center(&self) -> Result<(f64, f64)> {
         let Some(c) = &self.t().center_m else {
             return Ok((0.0, 0.0));
         };
-        let [x, y] = *c.get_ref();
-        if x.is_finite() && y.is_finite() {
-            Ok((x, y))
-        } else {
-            Err(self.ctx.err(c.span(), &self.field("center_m"), "components must be finite"))
-        }
+        let [x, y] = self.ctx.vec2(c, &self.field("center_m"), COORDINATE_M)?;
+        Ok((x, y))
     }
 
     /// Heights must stay below the camera (measured from the background).
     fn check_height(&self, h: f64, v: &Opt<f64>, key: &str) -> Result<()> {
-        if h > 0.0 && h < self.max_height_m {
+        let max_height_m = self.background_m - self.camera_z_m;
+        if h > 0.0 && h < max_height_m {
             return Ok(());
         }
         let span = span_of(v).unwrap_or(self.spec.span());
         let msg = if h <= 0.0 {
-            format!("gives a primitive of height {h} m; heights must be > 0")
+            format!("gives a primitive of height {} m; heights must be > 0", fmt_num(h))
         } else {
             format!(
-                "gives a target {h} m tall, reaching the camera {} m in front of the background",
-                self.max_height_m
+                "gives a target {} m tall, rising from the background at {} m (range.background_m) \
+                 to z = {} m, up to the camera at z = {} m (camera.position_m); heights must be < {} m",
+                fmt_num(h),
+                fmt_num(self.background_m),
+                fmt_num(self.background_m - h),
+                fmt_num(self.camera_z_m),
+                fmt_num(max_height_m)
             )
         };
         Err(self.ctx.err(span, &self.field(key), msg))
@@ -161,14 +175,7 @@ impl TargetGeometry<'_> {
         let t = self.t();
         let (center_x_m, center_y_m) = self.center()?;
         let size = self.required(&t.size_m, "size_m")?;
-        let [size_x_m, size_y_m] = *size.get_ref();
-        if !(size_x_m.is_finite() && size_y_m.is_finite() && size_x_m > 0.0 && size_y_m > 0.0) {
-            return Err(self.ctx.err(
-                size.span(),
-                &self.field("size_m"),
-                "both sizes must be finite and > 0",
-            ));
-        }
+        let [size_x_m, size_y_m] = self.ctx.vec2(size, &self.field("size_m"), LENGTH_M)?;
         let height_m = self.positive(&t.height_m, "height_m")?;
         self.check_height(height_m, &t.height_m, "height_m")?;
         let yaw_rad = self.angle(&t.yaw_deg, "yaw_deg")?;
@@ -201,15 +208,16 @@ impl TargetGeometry<'_> {
         let count = self.count(&t.count, "count")?;
         let width = self.positive(&t.width_m, "width_m")?;
         let period_v = self.required(&t.period_m, "period_m")?;
-        let period = self.ctx.num(period_v, &self.field("period_m"), POSITIVE)?;
+        let period = self.ctx.num(period_v, &self.field("period_m"), LENGTH_M)?;
         if period < width {
-            let msg = format!("must be at least width_m ({width} m), got {period}");
+            let msg = format!("must be at least width_m ({} m), got {}", fmt_num(width), fmt_num(period));
             return Err(self.ctx.err(period_v.span(), &self.field("period_m"), msg));
         }
         let length = self.positive(&t.length_m, "length_m")?;
         let height = self.positive(&t.height_m, "height_m")?;
         self.check_height(height, &t.height_m, "height_m")?;
-        let step = self.ctx.opt_num(&t.height_step_m, &self.field("height_step_m"), FINITE, 0.0)?;
+        // A step may be negative (bars that get shorter); its bars are checked below.
+        let step = self.ctx.opt_num(&t.height_step_m, &self.field("height_step_m"), COORDINATE_M, 0.0)?;
         let last = height + (count - 1) as f64 * step;
         self.check_height(last, &t.height_step_m, "height_step_m")?;
         let yaw_rad = self.angle(&t.orientation_deg, "orientation_deg")?;
