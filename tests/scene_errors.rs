@@ -611,8 +611,8 @@ fn errors_blame_the_field_the_user_wrote() {
 
 #[test]
 fn numbers_in_messages_have_no_float_noise() {
-    let text = with("fov_mrad = 100.0", "fov_mrad = 100.0\ngate = { delay_ns = 903.5, width_ns = 0.7 }");
-    let e = assert_says(&text, "camera.gate", "{ delay_ns", 0, "the gate [903.5 ns, 904.2 ns) does not overlap");
+    let text = with("fov_mrad = 100.0", "fov_mrad = 100.0\ngate = { delay_ns = 903.5, width_ns = 0.1 }");
+    let e = assert_says(&text, "camera.gate", "{ delay_ns", 0, "the gate [903.5 ns, 903.6 ns) does not overlap");
     assert!(!e.to_string().contains("0000000") && !e.to_string().contains("9999999"), "{e}");
     let text = scene_with_clouds(&[(0.1, 0.7), (0.3, 0.9)]);
     assert_says(&text, "cloud[1].start_m", "0.3", 0, "overlaps cloud[0] (0.1 m .. 0.7 m)");
