@@ -347,3 +347,21 @@ fn errors_name_the_path() {
     let err = read_npy_f32(&blocker).unwrap_err();
     assert!(matches!(err, OutputError::Npy { .. }), "{err:?}");
 }
+
+/// Values derived from the scene by unit conversion are written as the scene
+/// gave them: 3.3 ns, not 3.3000000000000003 (3.3e-9 s × 1e9).
+#[test]
+fn derived_json_values_carry_no_float_noise() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut scene = test_scene(Gate { delay_s: 3.3e-9, width_s: 0.3e-9 }, Analyzer::default());
+    scene.time_bins = TimeBinning { start_s: 3.3e-9, bin_width_s: 0.1e-9, bins: BINS };
+    let result = test_result(&scene);
+    let files = write_outputs(tmp.path(), &scene, &result).unwrap();
+    let c = read_json(&files.cube_json);
+    assert_eq!(c["time_start_ns"], 3.3);
+    assert_eq!(c["time_bin_ns"], 0.1);
+    assert_eq!(c["time_end_ns"], 3.6);
+    assert_eq!(c["pixel_pitch_um"], 20.0);
+    let s = read_json(&files.summary_json);
+    assert_eq!(s["image_gate_ns"], serde_json::json!([3.3, 3.6]));
+}

@@ -5,6 +5,7 @@ use super::csv::range_of_time_m;
 use super::png::GrayImage16;
 use super::{write_bytes_atomic, OutputError, ALL_FILES, CUBE_NPY, IMAGE_PNG};
 use crate::engine::result::RenderResult;
+use crate::numbers::round_sig;
 use crate::scene::Scene;
 use serde_json::{json, Value};
 use std::path::Path;
@@ -18,6 +19,11 @@ column 0 its left edge.";
 pub const RANGE_OF_TIME: &str = "Times are measured from the emission time reference of the sources; \
 the one-way range of a round-trip time t is range_m = c t / (2 n), with c = 299792458 m/s and n the \
 refractive index of the medium.";
+
+// Values derived from the scene by unit conversion (time_bin_ns,
+// pixel_pitch_um, the gate) are rounded to 12 significant digits: the scene
+// said 0.1 ns, and 0.10000000000000002 is only the noise of 0.1e-9 × 1e9.
+// Measured values (energies, rates) are written as they are.
 
 fn write_json(path: &Path, value: &Value) -> Result<(), OutputError> {
     let mut text = serde_json::to_string_pretty(value).expect("JSON values serialize");
@@ -35,18 +41,18 @@ pub(super) fn write_cube_json(path: &Path, r: &RenderResult, image: &GrayImage16
         "stokes": ["I", "Q", "U", "V"],
         "units": "J",
         "units_note": "energy received per pixel per time bin",
-        "time_start_ns": tb.start_s * 1e9,
-        "time_bin_ns": tb.bin_width_s * 1e9,
-        "time_end_ns": tb.end_s() * 1e9,
+        "time_start_ns": round_sig(tb.start_s * 1e9),
+        "time_bin_ns": round_sig(tb.bin_width_s * 1e9),
+        "time_end_ns": round_sig(tb.end_s() * 1e9),
         "bins": tb.bins,
         "width": r.width,
         "height": r.height,
-        "pixel_pitch_um": r.pixel_pitch_m * 1e6,
+        "pixel_pitch_um": round_sig(r.pixel_pitch_m * 1e6),
         "row_order": "row 0 = top of image, column 0 = left of image",
         "stokes_reference": STOKES_REFERENCE,
         "refractive_index": r.refractive_index,
-        "range_start_m": range_of_time_m(tb.start_s, r.refractive_index),
-        "range_bin_m": range_of_time_m(tb.bin_width_s, r.refractive_index),
+        "range_start_m": round_sig(range_of_time_m(tb.start_s, r.refractive_index)),
+        "range_bin_m": round_sig(range_of_time_m(tb.bin_width_s, r.refractive_index)),
         "range_of_time": RANGE_OF_TIME,
         "image_file": IMAGE_PNG,
         "image_j_per_count": image.j_per_count,
@@ -88,7 +94,7 @@ pub(super) fn write_summary_json(
         "variance_reduction": variance_reduction_json(scene, r),
         "image_j_per_count": image.j_per_count,
         "image_max_j": image.max_j,
-        "image_gate_ns": [gate.delay_s * 1e9, (gate.delay_s + gate.width_s) * 1e9],
+        "image_gate_ns": [round_sig(gate.delay_s * 1e9), round_sig((gate.delay_s + gate.width_s) * 1e9)],
         "image_analyzer": scene.camera.analyzer,
         "files": ALL_FILES,
     });
