@@ -1,9 +1,10 @@
 //! The `undique` command-line tool.
 //!
 //! Exit codes: 0 success, 1 runtime error (engine or output), 2 bad input
-//! (command line or scene file).
+//! (command line or scene file, or a render estimated over an hour without
+//! `--yes`).
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -140,6 +141,12 @@ struct RenderArgs {
     /// 24-slice aperture sampling) or exact (always a uniform aperture point).
     #[arg(long, short = 'm', value_name = "MODE", default_value = "semi-analytic", value_parser = parse_mode)]
     mode: engine::Mode,
+
+    /// Run even when a pilot render estimates the run at over an hour
+    /// (runs above 10^7 photons are timed first; the estimate is printed
+    /// beyond a minute).
+    #[arg(long)]
+    yes: bool,
 }
 
 fn parse_mode(s: &str) -> Result<engine::Mode, String> {
@@ -157,6 +164,9 @@ fn parse_mode(s: &str) -> Result<engine::Mode, String> {
 enum CliError {
     #[error("{0}")]
     Scene(#[from] SceneError),
+    /// A render estimated beyond an hour, without `--yes`.
+    #[error("{0}")]
+    TooLong(String),
     #[error("render failed: {0}")]
     Engine(#[from] EngineError),
     #[error("{0}")]
@@ -166,7 +176,7 @@ enum CliError {
 impl CliError {
     fn exit_code(&self) -> u8 {
         match self {
-            CliError::Scene(_) => 2,
+            CliError::Scene(_) | CliError::TooLong(_) => 2,
             CliError::Engine(_) | CliError::Output(_) => 1,
         }
     }
@@ -191,8 +201,19 @@ fn print_genicam_xml() -> ExitCode {
     }
 }
 
+/// The command line, with negative numbers taken as values everywhere:
+/// `--angles-deg -30,0,30` and `--photons -5` (then refused as "at least 1")
+/// instead of clap's "unexpected argument '-5'" that asks for `=-5`.
+fn command() -> clap::Command {
+    fn negatives(cmd: clap::Command) -> clap::Command {
+        cmd.mut_args(|a| if a.get_action().takes_values() { a.allow_negative_numbers(true) } else { a })
+            .mut_subcommands(negatives)
+    }
+    negatives(Cli::command())
+}
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = Cli::from_arg_matches(&command().get_matches()).unwrap_or_else(|e| e.exit());
     let result = match cli.command {
         Command::Render(args) => run_render(args),
         Command::Bench(args) => run_bench(args),
@@ -212,45 +233,72 @@ fn main() -> ExitCode {
     }
 }
 
-/// A positive integer count, accepting `2_000_000`, `2,000,000` and `2e6`.
-fn parse_count(s: &str) -> Result<u64, String> {
+/// Most photons of one run: 10¹⁵, years at any rate the engine reaches.
+const MAX_PHOTONS: u64 = 1_000_000_000_000_000;
+/// Most worker threads.
+const MAX_THREADS: u64 = 4096;
+
+/// A count from 1 to `max`, accepting `2_000_000`, `2,000,000` and `2e6`
+/// (any whole number a double holds exactly: up to 2⁵³).
+fn parse_count(s: &str, max: u64) -> Result<u64, String> {
     let cleaned: String = s.trim().chars().filter(|&c| c != '_' && c != ',').collect();
+    let too_large = || format!("`{s}` is too large: at most {max}");
     let value = match cleaned.parse::<u64>() {
         Ok(v) => v,
         Err(_) => match cleaned.parse::<f64>() {
-            Ok(x) if x.is_finite() && x >= 0.0 && x.fract() == 0.0 && x <= 9.0e15 => x as u64,
-            Ok(x) if x.is_finite() && x < 0.0 => return Err("must be at least 1".into()),
+            Ok(x) if (x.is_finite() && x < 0.0) || cleaned.starts_with('-') => return Err("must be at least 1".into()),
+            Ok(x) if x.is_finite() && x.fract() == 0.0 && x <= 9_007_199_254_740_992.0 => x as u64,
+            Ok(x) if x.fract() == 0.0 => return Err(too_large()),
             _ => return Err(format!("`{s}` is not a whole number")),
         },
     };
-    if value == 0 {
-        return Err("must be at least 1".into());
+    match value {
+        0 => Err("must be at least 1".into()),
+        v if v > max => Err(too_large()),
+        v => Ok(v),
     }
-    Ok(value)
 }
 
-fn parse_photons(s: &str) -> Result<u64, String> {
-    parse_count(s)
+pub(crate) fn parse_photons(s: &str) -> Result<u64, String> {
+    parse_count(s, MAX_PHOTONS)
 }
 
 fn parse_threads(s: &str) -> Result<usize, String> {
-    let t = parse_count(s)?;
+    let t = parse_count(s, MAX_THREADS)?;
     usize::try_from(t).map_err(|_| format!("`{s}` is too large"))
 }
 
-/// A scene name made safe as a single directory name.
+/// Longest output directory name, in bytes (file systems allow 255).
+const MAX_NAME_BYTES: usize = 100;
+
+/// A scene name made safe as a single directory name. Letters and digits of
+/// any script are kept (`霧の中` stays `霧の中`); other characters become `_`.
+/// A name with nothing left (`🌫🌫`) or cut to length gets a hash of the full
+/// name, so that different scenes never share a directory.
 fn sanitize_name(name: &str) -> String {
     let mut out = String::new();
     for c in name.trim().chars() {
-        let keep = c.is_ascii_alphanumeric() || c == '-' || c == '.';
+        let keep = c.is_alphanumeric() || c == '-' || c == '.';
         let c = if keep { c } else { '_' };
         if !(c == '_' && out.ends_with('_')) {
             out.push(c);
         }
     }
-    let out = out.trim_matches(|c| c == '_' || c == '.').to_string();
+    let mut out = out.trim_matches(|c| c == '_' || c == '.').to_string();
+    let cut = out.len() > MAX_NAME_BYTES;
+    if cut {
+        let end = (0..=MAX_NAME_BYTES).rev().find(|&i| out.is_char_boundary(i)).unwrap_or(0);
+        out.truncate(end);
+    }
+    let hash = || format!("{:08x}", crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC).checksum(name.as_bytes()));
     if out.is_empty() {
-        "scene".to_string()
+        if name.trim().is_empty() {
+            "scene".to_string()
+        } else {
+            format!("scene-{}", hash())
+        }
+    } else if cut {
+        format!("{out}-{}", hash())
     } else {
         out
     }
@@ -266,6 +314,11 @@ fn run_render(args: RenderArgs) -> Result<(), CliError> {
     };
     let out_dir = args.out.clone().unwrap_or_else(|| Path::new("out").join(sanitize_name(&scene.name)));
     let opts = RenderOptions { photons: args.photons, seed: args.seed, threads: args.threads };
+    match cli::run_size::judge(&scene, &opts, args.mode, args.yes)? {
+        cli::run_size::Verdict::Go => {}
+        cli::run_size::Verdict::Note(estimate) => eprintln!("note: {estimate}"),
+        cli::run_size::Verdict::NeedsYes(estimate) => return Err(CliError::TooLong(estimate)),
+    }
 
     let result = render_with_progress(&scene, &opts, args.mode)?;
     let files = output::write_outputs(&out_dir, &scene, &result)?;
@@ -416,13 +469,20 @@ mod tests {
 
     #[test]
     fn counts() {
-        assert_eq!(parse_count("2_000_000"), Ok(2_000_000));
-        assert_eq!(parse_count("2e6"), Ok(2_000_000));
-        assert_eq!(parse_count("1,000"), Ok(1000));
-        assert!(parse_count("0").is_err());
-        assert!(parse_count("-5").is_err());
-        assert!(parse_count("1.5").is_err());
-        assert!(parse_count("lots").is_err());
+        assert_eq!(parse_photons("2_000_000"), Ok(2_000_000));
+        assert_eq!(parse_photons("2e6"), Ok(2_000_000));
+        assert_eq!(parse_photons("1E6"), Ok(1_000_000));
+        assert_eq!(parse_photons("2.5e6"), Ok(2_500_000));
+        assert_eq!(parse_photons("1,000"), Ok(1000));
+        assert_eq!(parse_photons("1e15"), Ok(MAX_PHOTONS));
+        assert_eq!(parse_photons("1e30"), Err("`1e30` is too large: at most 1000000000000000".into()));
+        assert_eq!(parse_photons("18446744073709551616"), Err("`18446744073709551616` is too large: at most 1000000000000000".into()));
+        assert_eq!(parse_photons("-5"), Err("must be at least 1".into()));
+        assert_eq!(parse_photons("-1e6"), Err("must be at least 1".into()));
+        assert!(parse_photons("0").is_err());
+        assert_eq!(parse_photons("1.5"), Err("`1.5` is not a whole number".into()));
+        assert!(parse_photons("lots").is_err() && parse_photons("inf").is_err() && parse_photons("nan").is_err());
+        assert_eq!(parse_threads("5000"), Err("`5000` is too large: at most 4096".into()));
     }
 
     #[test]
@@ -431,20 +491,32 @@ mod tests {
         assert_eq!(sanitize_name(".."), "scene");
         assert_eq!(sanitize_name(""), "scene");
         assert_eq!(sanitize_name("default"), "default");
+        assert_eq!(sanitize_name("Nebel über dem Fluss"), "Nebel_über_dem_Fluss");
+        assert_eq!(sanitize_name("霧の中"), "霧の中");
+        let (a, b) = (sanitize_name("🌫"), sanitize_name("🌧"));
+        assert!(a.starts_with("scene-") && b.starts_with("scene-") && a != b, "{a} {b}");
+        let long = "é".repeat(80);
+        let (x, y) = (sanitize_name(&long), sanitize_name(&format!("{long}x")));
+        assert!(x.len() <= MAX_NAME_BYTES + 9 && x != y, "{x} {y}");
     }
 
     #[test]
     fn cli_parses() {
         use clap::CommandFactory;
         Cli::command().debug_assert();
-        let cli = Cli::try_parse_from(["undique", "render", "x.toml", "--photons", "1e3", "-t", "2"]).unwrap();
+        let parse = |args: &[&str]| command().try_get_matches_from(args).and_then(|m| Cli::from_arg_matches(&m));
+        let cli = parse(&["undique", "render", "x.toml", "--photons", "1e3", "-t", "2"]).unwrap();
         #[allow(unreachable_patterns)]
         let a = match cli.command {
             Command::Render(a) => a,
             _ => panic!("expected render"),
         };
         assert_eq!((a.photons, a.threads, a.seed), (1000, Some(2), 1));
-        assert!(Cli::try_parse_from(["undique", "render", "--photons", "0"]).is_err());
-        assert!(Cli::try_parse_from(["undique", "render", "--threads", "0"]).is_err());
+        assert!(parse(&["undique", "render", "--photons", "0"]).is_err());
+        assert!(parse(&["undique", "render", "--threads", "0"]).is_err());
+        // A negative value is the option's value, refused for what it is.
+        let e = parse(&["undique", "render", "--photons", "-5"]).unwrap_err().to_string();
+        assert!(e.contains("must be at least 1"), "{e}");
+        command().debug_assert();
     }
 }

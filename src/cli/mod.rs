@@ -1,8 +1,9 @@
 //! The `undique` subcommands beyond `render` and `bench`, one file each:
 //! the optics tools (`mie`, `phase`), the lidar multiple-scattering case,
 //! the variance-reduction figure of merit (`bench --fom`), the emulated
-//! camera (`serve`) and the link benchmarks (`bench-link`, over a pty,
-//! paced lines, CAN and USB).
+//! camera (`serve`), the link benchmarks (`bench-link`, over a pty,
+//! paced lines, CAN and USB) and the time estimate of large renders
+//! (`run_size`).
 
 pub mod bench_baud;
 pub mod bench_can;
@@ -10,4 +11,5 @@ pub mod bench_usb;
 pub mod fom;
 pub mod multiscatter;
 pub mod optics;
+pub mod run_size;
 pub mod serve;

@@ -41,7 +41,7 @@ pub struct ServeArgs {
     heartbeat_ms: Option<u64>,
 
     /// Photons to launch per scene, semi-analytic mode (`1e6`, `1_000_000` accepted).
-    #[arg(long, short = 'n', value_name = "N", default_value = "1000000", value_parser = parse_count)]
+    #[arg(long, short = 'n', value_name = "N", default_value = "1000000", value_parser = crate::parse_photons)]
     photons: u64,
 
     #[arg(long, short = 's', value_name = "S", default_value_t = 1)]
@@ -70,7 +70,7 @@ pub struct BenchLinkArgs {
     pub(crate) scene: Option<PathBuf>,
 
     /// Photons for the scene render (the figures do not depend on it).
-    #[arg(long, short = 'n', default_value = "200000", value_parser = parse_count)]
+    #[arg(long, short = 'n', default_value = "200000", value_parser = crate::parse_photons)]
     pub(crate) photons: u64,
 
     /// Use a synthetic test pattern of this size (e.g. 256x256) instead of a scene.
@@ -113,15 +113,6 @@ pub struct BenchLinkArgs {
     /// Print the figures as JSON.
     #[arg(long)]
     pub(crate) json: bool,
-}
-
-fn parse_count(s: &str) -> Result<u64, String> {
-    let c: String = s.trim().chars().filter(|&c| c != '_' && c != ',').collect();
-    let v = c.parse::<u64>().ok().or_else(|| c.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 1.0 && x.fract() == 0.0 && *x <= 9e15).map(|x| x as u64));
-    match v {
-        Some(v) if v > 0 => Ok(v),
-        _ => Err(format!("`{s}` is not a whole number ≥ 1")),
-    }
 }
 
 pub(crate) fn load_scene(path: &Option<PathBuf>) -> Result<Scene, ExitCode> {
@@ -184,9 +175,11 @@ fn serve(args: ServeArgs) -> Result<(), ExitCode> {
     let mut sources: Vec<Box<dyn FrameSource>> = Vec::new();
     let mut paths = vec![args.scene.clone()];
     paths.extend(args.also.iter().cloned().map(Some));
-    for p in &paths {
-        let scene = load_scene(p)?;
-        sources.push(Box::new(build_source(&scene, args.photons, args.seed, args.cache_dir.as_ref(), detector.clone())?));
+    // Every scene is checked before any is rendered: a bad `--also` must
+    // not wait for the renders of the scenes before it.
+    let scenes = paths.iter().map(load_scene).collect::<Result<Vec<_>, _>>()?;
+    for scene in &scenes {
+        sources.push(Box::new(build_source(scene, args.photons, args.seed, args.cache_dir.as_ref(), detector.clone())?));
     }
     let mut cfg = ServerConfig { serial: args.serial.clone(), ..ServerConfig::default() };
     let fail = |e: &dyn std::fmt::Display| {
