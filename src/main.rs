@@ -488,7 +488,7 @@ mod tests {
     #[test]
     fn names() {
         assert_eq!(sanitize_name("fog test / v2"), "fog_test_v2");
-        assert_eq!(sanitize_name(".."), "scene");
+        assert!(sanitize_name("..").starts_with("scene-"), "nothing left: a hash of the name");
         assert_eq!(sanitize_name(""), "scene");
         assert_eq!(sanitize_name("default"), "default");
         assert_eq!(sanitize_name("Nebel über dem Fluss"), "Nebel_über_dem_Fluss");
