@@ -151,7 +151,7 @@ pub(super) fn extinction_profile(
     };
     let value = ctx.num(amplitude, &f(key), NON_NEGATIVE)?;
     let tau = value * tau_per_value;
-    if !(tau <= MAX_OPTICAL_DEPTH) {
+    if tau.is_nan() || tau > MAX_OPTICAL_DEPTH {
         // The bound on the value itself, for this cloud's thickness (and particles).
         let most = MAX_OPTICAL_DEPTH / tau_per_value;
         let unit = super::super::rules::symbol_of(&f(key)).map_or(String::new(), |u| format!(" {u}"));
