@@ -626,4 +626,7 @@ fn particle_errors_carry_units() {
     assert_eq!(e.field(), Some("cloud[0].phase"), "{e}");
     let shown = e.to_string();
     assert!(shown.contains("532 nm") && !shown.contains("scatrs:") && !shown.contains("e-1,"), "{shown}");
+    // Outside the water table: 2900 nm, not 2900.0000000000005 nm.
+    let text = with("phase = { kind = \"henyey_greenstein\", g = 0.85 }", "phase = { kind = \"mie\", radius_um = 2.0, wavelength_nm = 2900 }");
+    assert_says(&text, "cloud[0].phase.index", "{ kind", 0, "covers 200 to 2600 nm, not 2900 nm");
 }

@@ -8,6 +8,7 @@
 //! table gives no value. The index is m = n + ik (k ≥ 0 absorbs), absolute
 //! (relative to vacuum), for the vacuum wavelength.
 
+use crate::numbers::fmt_num;
 use num_complex::Complex;
 
 /// The citation recorded with indices taken from the table.
@@ -66,9 +67,9 @@ pub fn water(wavelength_m: f64) -> Result<Complex<f64>, String> {
     if !(um >= first && um <= last) {
         return Err(format!(
             "the water table (Hale & Querry 1973) covers {} to {} nm, not {} nm; give the index as n+ki",
-            first * 1e3,
-            last * 1e3,
-            um * 1e3
+            fmt_num(first * 1e3),
+            fmt_num(last * 1e3),
+            fmt_num(um * 1e3)
         ));
     }
     let j = HALE_QUERRY.partition_point(|p| p.0 <= um).clamp(1, HALE_QUERRY.len() - 1);
