@@ -67,7 +67,10 @@ fn number(s: &str, what: &str, line: &str) -> u64 {
 
 /// `BO_ 256 GateTrigger: 8 Controller`, ` SG_ Name : 0|32@1+ (1,0) [0|4294967295] "ps" Emulator`,
 /// `VAL_ 400 BusState 0 "ErrorActive" 1 "ErrorWarning" ;`.
-fn parse_dbc(text: &str) -> (Vec<Message>, Vec<(u32, String, Vec<(u64, String)>)>) {
+/// `VAL_` tables: (message id, signal, (value, name) pairs).
+type ValueTables = Vec<(u32, String, Vec<(u64, String)>)>;
+
+fn parse_dbc(text: &str) -> (Vec<Message>, ValueTables) {
     let mut msgs: Vec<Message> = Vec::new();
     let mut vals = Vec::new();
     for line in text.lines() {
@@ -128,7 +131,7 @@ fn parse_dbc(text: &str) -> (Vec<Message>, Vec<(u32, String, Vec<(u64, String)>)
     (msgs, vals)
 }
 
-fn dbc() -> (Vec<Message>, Vec<(u32, String, Vec<(u64, String)>)>) {
+fn dbc() -> (Vec<Message>, ValueTables) {
     let (m, v) = parse_dbc(DBC);
     assert!(m.len() >= 9, "the DBC reader found only {} messages", m.len());
     (m, v)

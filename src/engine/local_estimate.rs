@@ -448,6 +448,8 @@ impl SemiAnalytic {
 
     /// Scores a sub-photon of Stokes `s` (detector-independent frame `m`)
     /// travelling along `sample.direction` with energy factor `energy_j`.
+    // The inputs of one local-estimate term; bundling them would only rename them.
+    #[allow(clippy::too_many_arguments)]
     fn score(&self, world: &World, photon: &Photon, sample: &ApertureSample, s: [f64; 4], m: DVec3, energy_j: f64, order: u32, sink: &mut HistorySink) {
         let dir = sample.direction;
         if world.geometry.intersect(photon.position, dir, sample.distance_m).is_some() {

@@ -173,8 +173,8 @@ impl RenderResult {
             let base = bin * pixels * 4;
             for (p, acc) in stokes_sum.iter_mut().enumerate() {
                 let i = base + p * 4;
-                for k in 0..4 {
-                    acc[k] += overlap * self.cube[i + k];
+                for (a, &c) in acc.iter_mut().zip(&self.cube[i..i + 4]) {
+                    *a += overlap * c;
                 }
             }
         }

@@ -87,9 +87,9 @@ impl Tallies {
         }
         for k in 0..4 {
             add(&mut self.received[k], total[k]);
-            for o in 0..ORDER_CLASSES {
-                if by_order[o][k] != 0.0 {
-                    add(&mut self.by_order[o][k], by_order[o][k]);
+            for (mine, theirs) in self.by_order.iter_mut().zip(by_order.iter()) {
+                if theirs[k] != 0.0 {
+                    add(&mut mine[k], theirs[k]);
                 }
             }
         }
