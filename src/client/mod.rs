@@ -199,6 +199,52 @@ impl RemoteFeature {
     }
 }
 
+impl RemoteFeature {
+    /// The description of a feature of this client's own table (for a
+    /// device that cannot describe its own).
+    pub fn from_table(f: &Feature) -> Self {
+        let count = table().features.len() as u16;
+        let index = table().features.iter().position(|g| g.id == f.id).unwrap_or(0) as u16;
+        RemoteFeature::from_repr(&crate::protocol::describe::FeatureInfoRepr::of(f, index, count))
+    }
+
+    /// The range as people read it: `1 ... 1000000000000`, `>= 0`, empty
+    /// when none; the type's own limits (what the wire carries for "no
+    /// bound") are not shown.
+    pub fn range_text(&self) -> String {
+        use crate::numbers::fmt_num;
+        use crate::protocol::describe::InfoRange;
+        let (lo, hi) = match self.range {
+            InfoRange::None => (None, None),
+            InfoRange::Integer { min, max } => ((min > i64::MIN).then(|| min.to_string()), (max < i64::MAX).then(|| max.to_string())),
+            InfoRange::Float { min, max } => ((min > f64::MIN).then(|| fmt_num(min)), (max < f64::MAX).then(|| fmt_num(max))),
+        };
+        match (lo, hi) {
+            (Some(lo), Some(hi)) => format!("{lo} ... {hi}"),
+            (Some(lo), None) => format!(">= {lo}"),
+            (None, Some(hi)) => format!("<= {hi}"),
+            (None, None) => String::new(),
+        }
+    }
+
+    /// A value of this feature for people: enumerations by the device's
+    /// entry names, numbers with the device's unit.
+    pub fn format_with_unit(&self, value: &Value<'_>) -> String {
+        let s = match value {
+            Value::Enumeration(v) => match self.entries.iter().find(|(e, _)| e == v) {
+                Some((_, n)) => n.clone(),
+                None => format!("{v:#x}"),
+            },
+            other => other.to_string(),
+        };
+        if self.unit.is_empty() || matches!(value, Value::Enumeration(_)) {
+            s
+        } else {
+            format!("{s} {}", self.unit)
+        }
+    }
+}
+
 /// Most complete frames kept while nobody takes them (older ones are recycled).
 pub const MAX_QUEUED_FRAMES: usize = 64;
 
@@ -512,8 +558,7 @@ impl<S: Read + Write> Client<S> {
     pub fn get_display(&mut self, name: &str) -> Result<String, ClientError> {
         let f = lookup(name)?;
         let v = self.get_id(f.id)?;
-        let s = f.format_value(&v.as_value());
-        Ok(if f.unit.is_empty() { s } else { format!("{s} {}", f.unit) })
+        Ok(f.format_with_unit(&v.as_value()))
     }
 
     /// Writes a value without the client's own checks (the device checks).
@@ -542,7 +587,7 @@ impl<S: Read + Write> Client<S> {
     pub fn execute(&mut self, name: &str) -> Result<(), ClientError> {
         let f = lookup(name)?;
         if f.ty != FeatureType::Command {
-            return Err(ValueError::WrongType { feature: f.name.clone(), expected: "Command", got: f.ty.name() }.into());
+            return Err(f.not_a_command().into());
         }
         let seq = self.send(&Message::Execute { id: f.id })?;
         match self.wait_reply(seq, "the command acknowledgement")? {

@@ -123,8 +123,12 @@ pub enum ValueError {
     WrongType { feature: String, expected: &'static str, got: &'static str },
     #[error("{feature} = {value} is outside [{min}, {max}]")]
     OutOfRange { feature: String, value: String, min: String, max: String },
-    #[error("{feature} has no entry {value}")]
-    NoSuchEntry { feature: String, value: String },
+    /// `entries` lists the valid names, so that the user need not look them up.
+    #[error("{feature} has no entry {value} (entries: {entries})")]
+    NoSuchEntry { feature: String, value: String, entries: String },
+    /// A command executed that is not one; names the way to write it instead.
+    #[error("{feature} is {article} {ty} feature, not a command: use `{instead}`")]
+    NotACommand { feature: String, article: &'static str, ty: &'static str, instead: String },
     #[error("`{text}` is not a valid {expected} for {feature}")]
     Parse { feature: String, expected: &'static str, text: String },
 }
@@ -146,6 +150,45 @@ impl Feature {
 
     pub fn entry_by_value(&self, value: u32) -> Option<&EnumEntry> {
         self.entries.iter().find(|e| e.value == value)
+    }
+
+    /// The entry a person meant: the exact name, else the one name equal to
+    /// `text` ignoring case, `_`, `-` and spaces, with or without the vendor
+    /// `Und` prefix (`Float32` and `float32` find `UndFloat32`, `mono16`
+    /// finds `Mono16`, `coord3d-c16` finds `Coord3D_C16`). None when no entry
+    /// or more than one matches, so that a guess is never silently wrong.
+    pub fn entry_by_user_name(&self, text: &str) -> Option<&EnumEntry> {
+        if let Some(e) = self.entry_by_name(text) {
+            return Some(e);
+        }
+        let fold = |s: &str| -> String { s.chars().filter(|c| !matches!(c, '_' | '-' | ' ')).flat_map(char::to_lowercase).collect() };
+        let want = fold(text);
+        let mut found = self.entries.iter().filter(|e| {
+            let have = fold(&e.name);
+            have == want || have.strip_prefix("und") == Some(want.as_str())
+        });
+        match (found.next(), found.next()) {
+            (Some(e), None) => Some(e),
+            _ => None,
+        }
+    }
+
+    /// The entry names, comma-separated (for error messages).
+    pub fn entry_names(&self) -> String {
+        self.entries.iter().map(|e| e.name.as_str()).collect::<Vec<_>>().join(", ")
+    }
+
+    fn no_such_entry(&self, value: String) -> ValueError {
+        ValueError::NoSuchEntry { feature: self.name.clone(), value, entries: self.entry_names() }
+    }
+
+    /// Refusal of executing this feature when it is not a command.
+    pub fn not_a_command(&self) -> ValueError {
+        let ty = self.ty.name();
+        let article = if ty.starts_with(['A', 'E', 'I', 'O', 'U']) { "an" } else { "a" };
+        // A read-only feature cannot be set; point at what can be done with it.
+        let instead = if self.access.writable() { format!("set {} VALUE", self.name) } else { format!("get {}", self.name) };
+        ValueError::NotACommand { feature: self.name.clone(), article, ty, instead }
     }
 
     /// Checks type and range of a value written to this feature.
@@ -179,7 +222,7 @@ impl Feature {
             (FeatureType::Boolean, Value::Boolean(_)) | (FeatureType::String, Value::String(_)) => Ok(()),
             (FeatureType::Enumeration, Value::Enumeration(v)) => match self.entry_by_value(*v) {
                 Some(_) => Ok(()),
-                None => Err(ValueError::NoSuchEntry { feature: self.name.clone(), value: format!("{v:#x}") }),
+                None => Err(self.no_such_entry(format!("{v:#x}"))),
             },
             (_, v) => Err(wrong(v.type_name())),
         }
@@ -187,7 +230,10 @@ impl Feature {
 
     /// Parses a value from text as a person types it: integers (with `_`,
     /// `0x`, or a trailing unit-free exponent like `9e3`), floats, `true` /
-    /// `false` / `1` / `0`, enumeration entry names (or numeric codes).
+    /// `false` / `1` / `0`, enumeration entry names as [`entry_by_user_name`]
+    /// finds them (or numeric codes).
+    ///
+    /// [`entry_by_user_name`]: Feature::entry_by_user_name
     pub fn parse_value<'a>(&self, text: &'a str) -> Result<Value<'a>, ValueError> {
         let bad = |expected| ValueError::Parse { feature: self.name.clone(), expected, text: text.to_string() };
         let t = text.trim();
@@ -209,13 +255,11 @@ impl Feature {
                 "false" | "0" | "off" => Value::Boolean(false),
                 _ => return Err(bad("boolean")),
             },
-            FeatureType::Enumeration => match self.entry_by_name(t) {
+            FeatureType::Enumeration => match self.entry_by_user_name(t) {
                 Some(e) => Value::Enumeration(e.value),
                 None => match cleaned.parse::<u32>() {
                     Ok(v) => Value::Enumeration(v),
-                    Err(_) => {
-                        return Err(ValueError::NoSuchEntry { feature: self.name.clone(), value: t.to_string() })
-                    }
+                    Err(_) => return Err(self.no_such_entry(t.to_string())),
                 },
             },
             FeatureType::String => Value::String(text),
@@ -223,6 +267,16 @@ impl Feature {
         };
         self.check(&v)?;
         Ok(v)
+    }
+
+    /// Formats a value for people with the feature's unit (`9000 ps`, `Mono16`).
+    pub fn format_with_unit(&self, value: &Value<'_>) -> String {
+        let s = self.format_value(value);
+        if self.unit.is_empty() {
+            s
+        } else {
+            format!("{s} {}", self.unit)
+        }
     }
 
     /// Formats a value for people (enumerations by entry name).
@@ -403,11 +457,26 @@ mod tests {
         assert!(matches!(rate.check(&Value::Integer(1)), Err(ValueError::WrongType { .. })));
         let pf = t.by_name("PixelFormat").unwrap();
         assert_eq!(pf.parse_value("Mono8").unwrap(), Value::Enumeration(0x0108_0001));
-        assert!(pf.parse_value("Mono7").is_err());
+        let e = pf.parse_value("Mono7").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "PixelFormat has no entry Mono7 (entries: Mono8, Mono12, Mono16, Coord3D_C16, UndFloat32)"
+        );
+        // The names a person types: case, separators and the vendor prefix do not matter.
+        for (typed, entry) in [("Float32", "UndFloat32"), ("float32", "UndFloat32"), ("mono16", "Mono16"), ("MONO12", "Mono12"),
+            ("Coord3D_C16", "Coord3D_C16"), ("coord3d-c16", "Coord3D_C16"), ("undfloat32", "UndFloat32")]
+        {
+            let want = pf.entry_by_name(entry).unwrap().value;
+            assert_eq!(pf.parse_value(typed).unwrap(), Value::Enumeration(want), "{typed}");
+        }
+        assert!(matches!(pf.parse_value("Mono"), Err(ValueError::NoSuchEntry { .. })));
+        assert!(matches!(pf.check(&Value::Enumeration(7)), Err(ValueError::NoSuchEntry { ref entries, .. }) if entries.contains("Mono8")));
         let d = t.by_name("UndGateDelay").unwrap();
         assert_eq!(d.parse_value("9_000").unwrap(), Value::Integer(9000));
         assert_eq!(d.parse_value("9e3").unwrap(), Value::Integer(9000));
         assert!(d.parse_value("-1").is_err());
+        assert_eq!(d.not_a_command().to_string(), "UndGateDelay is an Integer feature, not a command: use `set UndGateDelay VALUE`");
+        assert_eq!(t.by_name("PayloadSize").unwrap().not_a_command().to_string(), "PayloadSize is an Integer feature, not a command: use `get PayloadSize`");
     }
 
     #[test]
