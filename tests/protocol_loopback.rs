@@ -211,3 +211,64 @@ fn the_device_describes_its_feature_table() {
     assert_eq!(device_code(&e), Some(ErrorCode::OutOfRange), "{e}");
     common::still_alive(&mut c, 8);
 }
+
+/// When several checks fail, the first in §7's order decides; framing Error
+/// events carry the running total of discarded frames (§3.4, §6), one event
+/// per piece of input read.
+#[test]
+fn check_order_and_error_event_counts() {
+    use undique::protocol::{Message, Value};
+    let (_server, mut c) = start(pattern(8, 8));
+    let id = |n: &str| undique::protocol::table().by_name(n).unwrap().id;
+    // Unknown version beats an unknown type beats a malformed payload.
+    let seq = c.send_custom(0x42, 9, &[1]).unwrap();
+    assert_eq!(device_code(&c.expect_reply(seq).unwrap_err()), Some(ErrorCode::UnsupportedVersion));
+    let seq = c.send_custom(0x83, 1, &[1]).unwrap();
+    assert_eq!(device_code(&c.expect_reply(seq).unwrap_err()), Some(ErrorCode::UnknownMessage));
+    // Unknown feature beats a wrong type; access beats type; type beats range.
+    let e = c.set_raw(0x7777, Value::String("x")).unwrap_err();
+    assert_eq!(device_code(&e), Some(ErrorCode::UnknownFeature));
+    let e = c.set_raw(id("SensorWidth"), Value::String("x")).unwrap_err();
+    assert_eq!(device_code(&e), Some(ErrorCode::AccessDenied));
+    let e = c.set_raw(id("ExposureTime"), Value::Integer(-1)).unwrap_err();
+    assert_eq!(device_code(&e), Some(ErrorCode::WrongType));
+    // Range beats state: PixelFormat is locked while acquiring, but a bad code is OutOfRange first.
+    c.arm_triggered("Mono16").unwrap();
+    let e = c.set_raw(id("PixelFormat"), Value::Enumeration(0x1234)).unwrap_err();
+    assert_eq!(device_code(&e), Some(ErrorCode::OutOfRange));
+    let e = c.set_raw(id("PixelFormat"), Value::Enumeration(0x0108_0001)).unwrap_err();
+    assert_eq!(device_code(&e), Some(ErrorCode::WrongState));
+    c.execute("AcquisitionStop").unwrap();
+    let _ = c.take_events();
+
+    // Two pieces of garbage, two frames each: an Error event per piece the
+    // device read (two, unless it read a piece in parts), each count the
+    // running total of discarded frames, ending at 4.
+    let mut codec = undique::protocol::Codec::new();
+    let (_, good) = codec.encode(&Message::Ping { nonce: 1 }, undique::protocol::NO_REF);
+    let mut bad = good.to_vec();
+    // A wrong CRC: a changed byte inside the frame, never a new delimiter.
+    let k = bad.len() - 3;
+    bad[k] ^= 0x01;
+    if bad[k] == 0 {
+        bad[k] = 0x7F;
+    }
+    for _ in 0..2 {
+        let mut piece = bad.clone();
+        piece.extend_from_slice(&bad);
+        c.send_raw(&piece).unwrap();
+        c.ping(9).unwrap();
+    }
+    // The event of a read follows the replies to that read's requests: one
+    // more round trip makes sure the last one is in.
+    c.ping(10).unwrap();
+    let counts: Vec<u64> = c
+        .take_events()
+        .iter()
+        .filter(|e| e.kind == undique::protocol::EventKind::Error as u16)
+        .map(|e| e.count)
+        .collect();
+    assert!((2..=4).contains(&counts.len()) && counts.windows(2).all(|w| w[0] < w[1]), "{counts:?}");
+    assert_eq!(counts.last(), Some(&4), "{counts:?}");
+    assert_eq!(c.get("UndRxFramesDropped").unwrap(), OwnedValue::Integer(4));
+}
