@@ -1,7 +1,8 @@
 //! Parallel driver. Photons are split into fixed-size chunks, each with its
-//! own PCG stream (stream number = chunk index), run on rayon workers, and
-//! merged strictly in chunk order, so the output is bit-identical whatever
-//! the thread count.
+//! own PCG stream (stream number = chunk index), run on worker threads, and
+//! merged strictly in chunk order as they finish, so the output is
+//! bit-identical whatever the thread count, and memory holds only the few
+//! chunks waiting for their turn (not the run's photon count).
 
 use super::camera::CameraModel;
 use super::estimator::{Detection, DirectCapture, Estimator, HistorySink};
@@ -16,14 +17,17 @@ use super::variance_reduction::WeightWindow;
 use super::{EngineError, Progress, RenderOptions};
 use crate::scene::Scene;
 use rand::Rng;
-use rayon::prelude::*;
+use std::sync::{Condvar, Mutex};
 use std::time::Instant;
 
 /// Photons per chunk; part of the definition of a seed's output, so it must
 /// not depend on the machine.
 pub const CHUNK_PHOTONS: u64 = 4096;
-/// Chunks run in parallel between two ordered merges.
-const CHUNKS_PER_BATCH: u64 = 128;
+/// Chunks handed out ahead of the merge, per worker: what a chunk produced
+/// waits until every earlier chunk is merged, so memory is bounded by this
+/// window, not by the photon count, while workers stay busy when chunk
+/// costs differ.
+const CHUNKS_IN_FLIGHT_PER_THREAD: u64 = 2;
 
 pub struct ChunkRng(rand_pcg::Pcg64);
 
@@ -214,12 +218,14 @@ pub fn render_with(
     if scene.sources.is_empty() {
         return Err(EngineError::NoSource);
     }
-    let mut builder = rayon::ThreadPoolBuilder::new();
-    if let Some(t) = opts.threads {
-        builder = builder.num_threads(t);
-    }
-    let pool = builder.build().map_err(|e| EngineError::ThreadPool(e.to_string()))?;
-    let threads = pool.current_num_threads();
+    // As rayon would choose: RAYON_NUM_THREADS, else every core.
+    let threads = opts.threads.unwrap_or_else(|| {
+        std::env::var("RAYON_NUM_THREADS")
+            .ok()
+            .and_then(|v| v.parse::<usize>().ok())
+            .filter(|&n| n > 0)
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    });
     let start = Instant::now();
     let prepared = Prepared::new(scene);
     let photon_weight_j = prepared.sources.total_energy_j / opts.photons as f64;
@@ -253,51 +259,41 @@ pub fn render_with(
     let mut counts = HistoryCounts::default();
     let chunks = opts.photons.div_ceil(CHUNK_PHOTONS);
     let mut done = 0u64;
-    let mut chunk = 0u64;
-    while chunk < chunks {
-        let batch_end = (chunk + CHUNKS_PER_BATCH).min(chunks);
-        let outputs: Vec<ChunkOutput> = pool.install(|| {
-            (chunk..batch_end)
-                .into_par_iter()
-                .map(|c| {
-                    let n = CHUNK_PHOTONS.min(opts.photons - c * CHUNK_PHOTONS);
-                    run_chunk(&world, estimator, opts.seed, c, n, opts.photons, bins)
-                })
-                .collect()
-        });
-        for out in outputs {
-            for d in &out.detections {
-                let i = (d.bin as usize * pixels + d.pixel as usize) * 4;
-                for k in 0..4 {
-                    cube[i + k] += d.stokes_j[k];
-                }
+    let run = |c: u64| {
+        let n = CHUNK_PHOTONS.min(opts.photons - c * CHUNK_PHOTONS);
+        run_chunk(&world, estimator, opts.seed, c, n, opts.photons, bins)
+    };
+    run_in_chunk_order(chunks, threads, run, |c, out| {
+        for d in &out.detections {
+            let i = (d.bin as usize * pixels + d.pixel as usize) * 4;
+            for k in 0..4 {
+                cube[i + k] += d.stokes_j[k];
             }
-            if !sinks.is_empty() {
-                let mut begin = 0;
-                for &end in &out.history_ends {
-                    for d in &out.detections[begin..end as usize] {
-                        for sink in sinks.iter_mut() {
-                            sink.record(d);
-                        }
-                    }
-                    for sink in sinks.iter_mut() {
-                        sink.end_history();
-                    }
-                    begin = end as usize;
-                }
-            }
-            tallies.merge(&out.tallies);
-            budget.add(&out.budget);
-            counts.scatterings += out.counts.scatterings;
-            counts.reflections += out.counts.reflections;
-            counts.vr.add(&out.counts.vr);
         }
-        done = (batch_end * CHUNK_PHOTONS).min(opts.photons);
+        if !sinks.is_empty() {
+            let mut begin = 0;
+            for &end in &out.history_ends {
+                for d in &out.detections[begin..end as usize] {
+                    for sink in sinks.iter_mut() {
+                        sink.record(d);
+                    }
+                }
+                for sink in sinks.iter_mut() {
+                    sink.end_history();
+                }
+                begin = end as usize;
+            }
+        }
+        tallies.merge(&out.tallies);
+        budget.add(&out.budget);
+        counts.scatterings += out.counts.scatterings;
+        counts.reflections += out.counts.reflections;
+        counts.vr.add(&out.counts.vr);
+        done = ((c + 1) * CHUNK_PHOTONS).min(opts.photons);
         if let Some(p) = progress {
             p(done, opts.photons);
         }
-        chunk = batch_end;
-    }
+    });
     debug_assert_eq!(done, opts.photons);
     Ok(RenderResult {
         scene_name: scene.name.clone(),
@@ -322,6 +318,78 @@ pub fn render_with(
         mode: mode.name().to_string(),
         variance_reduction: counts.vr,
     })
+}
+
+/// Runs chunks 0 … `chunks` − 1 on `threads` workers and hands each output
+/// to `merge` on this thread, strictly in chunk order (which is what makes
+/// the result independent of the thread count). At most
+/// `CHUNKS_IN_FLIGHT_PER_THREAD × threads` chunks are run ahead of the
+/// merge. A panic in a worker stops the others and is raised here.
+fn run_in_chunk_order<T, R, M>(chunks: u64, threads: usize, run: R, mut merge: M)
+where
+    T: Send,
+    R: Fn(u64) -> T + Sync,
+    M: FnMut(u64, T),
+{
+    struct Shared<T> {
+        /// Next chunk to hand out.
+        next: u64,
+        /// Chunks merged so far.
+        merged: u64,
+        ready: std::collections::BTreeMap<u64, T>,
+        panic: Option<Box<dyn std::any::Any + Send>>,
+    }
+    let window = (threads as u64 * CHUNKS_IN_FLIGHT_PER_THREAD).max(2);
+    let shared = Mutex::new(Shared { next: 0, merged: 0, ready: Default::default(), panic: None });
+    let changed = Condvar::new();
+    let lock = || shared.lock().unwrap_or_else(|e| e.into_inner());
+    std::thread::scope(|scope| {
+        for _ in 0..threads.max(1) {
+            scope.spawn(|| loop {
+                let c = {
+                    let mut st = lock();
+                    while st.panic.is_none() && st.next < chunks && st.next >= st.merged + window {
+                        st = changed.wait(st).unwrap_or_else(|e| e.into_inner());
+                    }
+                    if st.panic.is_some() || st.next >= chunks {
+                        return;
+                    }
+                    st.next += 1;
+                    st.next - 1
+                };
+                let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(c)));
+                let mut st = lock();
+                match out {
+                    Ok(out) => {
+                        st.ready.insert(c, out);
+                    }
+                    Err(p) => st.panic = st.panic.take().or(Some(p)),
+                }
+                changed.notify_all();
+            });
+        }
+        for c in 0..chunks {
+            let out = {
+                let mut st = lock();
+                loop {
+                    if st.panic.is_some() {
+                        break None;
+                    }
+                    if let Some(out) = st.ready.remove(&c) {
+                        break Some(out);
+                    }
+                    st = changed.wait(st).unwrap_or_else(|e| e.into_inner());
+                }
+            };
+            let Some(out) = out else { break };
+            merge(c, out);
+            lock().merged = c + 1;
+            changed.notify_all();
+        }
+    });
+    if let Some(p) = shared.into_inner().unwrap_or_else(|e| e.into_inner()).panic {
+        std::panic::resume_unwind(p);
+    }
 }
 
 /// Runs the `photons` histories of chunk `chunk` of a render of `total` photons.
@@ -349,4 +417,46 @@ fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, ph
         out.tallies.add_history(&mut sink.detections);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    #[test]
+    fn chunks_are_merged_in_order_with_a_bounded_window() {
+        for threads in [1, 2, 5] {
+            let started = AtomicU64::new(0);
+            let mut merged = Vec::new();
+            let mut most_ahead = 0;
+            run_in_chunk_order(
+                200,
+                threads,
+                |c| {
+                    started.fetch_add(1, Ordering::SeqCst);
+                    // Uneven costs, so that chunks finish out of order.
+                    std::thread::sleep(std::time::Duration::from_micros((c * 7919 % 13) * 50));
+                    c * 3
+                },
+                |c, v| {
+                    assert_eq!(v, c * 3);
+                    merged.push(c);
+                    most_ahead = most_ahead.max(started.load(Ordering::SeqCst) - c);
+                },
+            );
+            assert_eq!(merged, (0..200).collect::<Vec<_>>(), "{threads} threads");
+            let window = (threads as u64 * CHUNKS_IN_FLIGHT_PER_THREAD).max(2);
+            assert!(most_ahead <= window, "{threads} threads: {most_ahead} chunks started ahead of the merge (window {window})");
+        }
+    }
+
+    #[test]
+    fn a_panicking_chunk_stops_the_run_and_is_raised() {
+        let r = std::panic::catch_unwind(|| {
+            run_in_chunk_order(100, 2, |c| if c == 17 { panic!("chunk 17") } else { c }, |_, _| {});
+        });
+        let msg = r.unwrap_err();
+        assert_eq!(msg.downcast_ref::<&str>(), Some(&"chunk 17"));
+    }
 }
