@@ -6,11 +6,12 @@
 
 use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use undique::engine::result::ORDER_CLASSES;
 use undique::engine::{self, EngineError, RenderOptions, RenderResult};
 use undique::output::{self, OutputError};
@@ -341,6 +342,11 @@ fn render_with_progress(scene: &Scene, opts: &RenderOptions, mode: engine::Mode)
     );
     // Workers may report out of order; show the largest count seen.
     let done = AtomicU64::new(0);
+    // Without a terminal (CI logs, pipes) the bar draws nothing: a plain
+    // line every 10 % instead, once the run has lasted a second.
+    let plain = !std::io::stderr().is_terminal();
+    let printed_tenths = AtomicU64::new(0);
+    let t0 = Instant::now();
     let progress = |n: u64, total: u64| {
         let previous = done.fetch_max(n, Ordering::Relaxed);
         if n > previous {
@@ -348,6 +354,12 @@ fn render_with_progress(scene: &Scene, opts: &RenderOptions, mode: engine::Mode)
                 bar.set_length(total);
             }
             bar.set_position(n);
+            let tenths = n * 10 / total.max(1);
+            let elapsed = t0.elapsed().as_secs_f64();
+            if plain && elapsed >= 1.0 && tenths > printed_tenths.fetch_max(tenths, Ordering::Relaxed) {
+                let eta = elapsed * (total - n) as f64 / n as f64;
+                eprintln!("render: {} % ({n}/{total} photons, {elapsed:.1} s, eta {eta:.0} s)", tenths * 10);
+            }
         }
     };
 
