@@ -65,10 +65,10 @@ enum Cmd {
     },
     /// Trigger one gate and save its frame.
     Trigger {
-        /// Gate delay after the laser pulse, in ns.
+        /// Gate delay after the laser pulse (to the 50 % point of the rising edge), in ns.
         #[arg(long)]
         delay_ns: f64,
-        /// Gate width (fully open time), in ns; at least 0.001.
+        /// Gate width between the 50 % points of its edges, in ns; at least 0.001.
         #[arg(long)]
         width_ns: f64,
         /// Linear rise time of the gate, in ns.
