@@ -111,3 +111,21 @@ fn serve_checks_every_scene_before_rendering_any() {
     assert!(err.contains("bad.toml:2:16: field `range.background_m`: expected a number in metres"), "{err}");
     assert!(!err.contains("rendering"), "the embedded scene was rendered first:\n{err}");
 }
+
+#[test]
+fn serve_checks_its_links_and_rig_file_before_rendering() {
+    let dir = tempfile::tempdir().unwrap();
+    // A directory, a file far too large, and a bad link: each refused at once.
+    std::fs::create_dir(dir.path().join("rig.d")).unwrap();
+    std::fs::write(dir.path().join("big.toml"), vec![b'#'; (1 << 20) + 1]).unwrap();
+    for (args, want) in [
+        (vec!["serve", "--rig", "rig.d", "--photons", "1e6"], "a directory, not a rig file"),
+        (vec!["serve", "--rig", "big.toml", "--photons", "1e6"], "larger than the 1 MiB limit for a rig file"),
+        (vec!["serve", "--link", "carrier-pigeon", "--photons", "1e6"], "carrier-pigeon"),
+    ] {
+        let (code, _, err) = undique(dir.path(), &args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert!(!err.contains("rendering"), "{args:?}: the scene was rendered first:\n{err}");
+    }
+}

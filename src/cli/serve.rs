@@ -180,6 +180,14 @@ fn build_source(scene: &Scene, photons: u64, seed: u64, cache: Option<&PathBuf>,
     Ok(SensorSource::new(scene, sensor))
 }
 
+/// A rig file is a few lines of TOML; anything larger is the wrong file.
+const RIG_FILE_LIMIT: undique::scene::read::TextLimit = undique::scene::read::TextLimit {
+    what: "rig file",
+    purpose: "a rig file",
+    why: "a rig file lists a few links (docs/rig.md): is this the right file?",
+    limit_bytes: 1 << 20,
+};
+
 /// Fraction of full scale the chosen gain puts the default gate's
 /// 99th-percentile pixel at: bright enough to use the converter, with room
 /// for the brighter 1 % and for noise.
@@ -243,31 +251,18 @@ fn serve(args: ServeArgs) -> Result<(), ExitCode> {
         detector.noise = false;
     }
     detector.seed = args.seed;
-    let mut sources: Vec<Box<dyn FrameSource>> = Vec::new();
-    let mut paths = vec![args.scene.clone()];
-    paths.extend(args.also.iter().cloned().map(Some));
-    // Every scene is checked before any is rendered: a bad `--also` must
-    // not wait for the renders of the scenes before it.
-    let scenes = paths.iter().map(load_scene).collect::<Result<Vec<_>, _>>()?;
-    for scene in &scenes {
-        let mut source = build_source(scene, args.photons, args.seed, args.cache_dir.as_ref(), detector.clone())?;
-        if !args.ideal {
-            set_power_up_gain(&mut source, args.intensifier_gain)?;
-        }
-        sources.push(Box::new(source));
-    }
     let mut cfg = ServerConfig { serial: args.serial.clone(), ..ServerConfig::default() };
     let fail = |e: &dyn std::fmt::Display| {
         eprintln!("error: {e}");
         ExitCode::from(1)
     };
-    if args.link.len() == 1 && args.link[0] == "loopback" && args.rig.is_none() {
-        return loopback_demo(sources, cfg);
-    }
+    // The links and the rig file are checked before any scene is rendered,
+    // so that a typo in them does not wait for the renders.
+    let loopback = args.link.len() == 1 && args.link[0] == "loopback" && args.rig.is_none();
     let mut rig_cfg = RigConfig::default();
     let mut specs = Vec::new();
     if let Some(path) = &args.rig {
-        let text = std::fs::read_to_string(path).map_err(|e| {
+        let text = undique::scene::read::read_text(path, RIG_FILE_LIMIT).map_err(|e| {
             eprintln!("error: {}: {e}", path.display());
             ExitCode::from(2)
         })?;
@@ -283,13 +278,13 @@ fn serve(args: ServeArgs) -> Result<(), ExitCode> {
             cfg.serial = s;
         }
     }
-    for l in &args.link {
+    for l in args.link.iter().filter(|_| !loopback) {
         specs.push(LinkSpec::parse(l).map_err(|e| {
             eprintln!("error: {e}");
             ExitCode::from(2)
         })?);
     }
-    if specs.is_empty() {
+    if specs.is_empty() && !loopback {
         specs.push(LinkSpec::parse("pty").expect("the default link"));
     }
     if let Some(ms) = args.heartbeat_ms {
@@ -298,6 +293,22 @@ fn serve(args: ServeArgs) -> Result<(), ExitCode> {
             return Err(ExitCode::from(2));
         }
         rig_cfg.heartbeat = Duration::from_millis(ms);
+    }
+    let mut sources: Vec<Box<dyn FrameSource>> = Vec::new();
+    let mut paths = vec![args.scene.clone()];
+    paths.extend(args.also.iter().cloned().map(Some));
+    // Every scene is checked before any is rendered: a bad `--also` must
+    // not wait for the renders of the scenes before it.
+    let scenes = paths.iter().map(load_scene).collect::<Result<Vec<_>, _>>()?;
+    for scene in &scenes {
+        let mut source = build_source(scene, args.photons, args.seed, args.cache_dir.as_ref(), detector.clone())?;
+        if !args.ideal {
+            set_power_up_gain(&mut source, args.intensifier_gain)?;
+        }
+        sources.push(Box::new(source));
+    }
+    if loopback {
+        return loopback_demo(sources, cfg);
     }
     let send_timeout = cfg.send_timeout;
     rig_cfg.server = cfg;
