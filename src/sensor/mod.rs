@@ -150,6 +150,14 @@ pub struct Roi {
     pub height: usize,
 }
 
+impl Roi {
+    /// Whether the region is non-empty and lies on a `width` × `height` sensor.
+    pub fn fits(&self, width: usize, height: usize) -> bool {
+        let fits = |o: usize, n: usize, max: usize| n >= 1 && o.checked_add(n).is_some_and(|end| end <= max);
+        fits(self.offset_x, self.width, width) && fits(self.offset_y, self.height, height)
+    }
+}
+
 /// What a host sets on the wire besides the gate and the analyzer.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SensorControls {
@@ -349,8 +357,7 @@ impl Sensor {
 
     /// Sets the region of interest; refused when it leaves the sensor.
     pub fn set_roi(&mut self, roi: Roi) -> Result<(), ConfigError> {
-        let fits = |o: usize, n: usize, max: usize| n >= 1 && o.checked_add(n).is_some_and(|end| end <= max);
-        if !fits(roi.offset_x, roi.width, self.width) || !fits(roi.offset_y, roi.height, self.height) {
+        if !roi.fits(self.width, self.height) {
             return Err(ConfigError::Roi { roi, width: self.width, height: self.height });
         }
         self.roi = roi;

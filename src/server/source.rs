@@ -172,8 +172,7 @@ impl FrameSource for TestPattern {
         self.roi
     }
     fn set_roi(&mut self, roi: Roi) -> Result<(), String> {
-        let fits = |o: usize, n: usize, max: usize| n >= 1 && o.checked_add(n).is_some_and(|end| end <= max);
-        if !fits(roi.offset_x, roi.width, self.width) || !fits(roi.offset_y, roi.height, self.height) {
+        if !roi.fits(self.width, self.height) {
             return Err(format!("region {}x{} at ({}, {}) leaves the {}x{} sensor", roi.width, roi.height, roi.offset_x, roi.offset_y, self.width, self.height));
         }
         self.roi = roi;
