@@ -5,13 +5,8 @@
 //! `--yes`).
 
 use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc;
-use std::time::{Duration, Instant};
 use undique::engine::result::ORDER_CLASSES;
 use undique::engine::{self, EngineError, RenderOptions, RenderResult};
 use undique::output::{self, OutputError};
@@ -52,6 +47,9 @@ enum Command {
     /// from a CAN trigger's arrival to the last byte on the pty, and the CAN
     /// frames per second the bus sustains.
     BenchLink(cli::serve::BenchLinkArgs),
+    /// Merge the partial results of `render --shard K/N` (every shard of one
+    /// run) into the outputs of `render`, bit-identical to one process.
+    Merge(cli::shard::MergeArgs),
     /// Print the GenICam XML of the GigE Vision device, generated from
     /// protocols/features.toml (what hosts read at the first URL register).
     #[command(hide = true)]
@@ -143,6 +141,19 @@ struct RenderArgs {
     #[arg(long, short = 'm', value_name = "MODE", default_value = "semi-analytic", value_parser = parse_mode)]
     mode: engine::Mode,
 
+    /// Run only shard K of N (0 ≤ K < N) of the render and write its partial
+    /// result, `partial-K-of-N.undqpart`, into the output directory; `undique
+    /// merge` adds the shards up into the outputs of the whole run,
+    /// bit-identical to one process.
+    #[arg(long, value_name = "K/N", value_parser = cli::shard::parse_shard)]
+    shard: Option<cli::shard::Shard>,
+
+    /// Run as one rank of an MPI job (`mpirun -np R undique render --mpi`):
+    /// ranks share the chunks, rank 0 adds them up and writes the outputs,
+    /// bit-identical to one process. Needs a build with `--features mpi`.
+    #[arg(long, conflicts_with = "shard")]
+    mpi: bool,
+
     /// Run even when a pilot render estimates the run at over an hour
     /// (runs above 10^7 photons are timed first; the estimate is printed
     /// beyond a minute).
@@ -162,12 +173,15 @@ fn parse_mode(s: &str) -> Result<engine::Mode, String> {
 }
 
 #[derive(Debug, thiserror::Error)]
-enum CliError {
+pub(crate) enum CliError {
     #[error("{0}")]
     Scene(#[from] SceneError),
     /// A render estimated beyond an hour, without `--yes`.
     #[error("{0}")]
     TooLong(String),
+    /// Asked for what this build or setup cannot do (`--mpi` without the feature).
+    #[error("{0}")]
+    Unsupported(String),
     #[error("render failed: {0}")]
     Engine(#[from] EngineError),
     #[error("{0}")]
@@ -177,7 +191,7 @@ enum CliError {
 impl CliError {
     fn exit_code(&self) -> u8 {
         match self {
-            CliError::Scene(_) | CliError::TooLong(_) => 2,
+            CliError::Scene(_) | CliError::TooLong(_) | CliError::Unsupported(_) => 2,
             CliError::Engine(_) | CliError::Output(_) => 1,
         }
     }
@@ -223,6 +237,7 @@ fn main() -> ExitCode {
         Command::Multiscatter(args) => return cli::multiscatter::run(args),
         Command::Serve(args) => return cli::serve::run_serve(args),
         Command::BenchLink(args) => return cli::serve::run_bench_link(args),
+        Command::Merge(args) => return cli::shard::run_merge(args),
         Command::GenicamXml => return print_genicam_xml(),
     };
     match result {
@@ -276,7 +291,7 @@ const MAX_NAME_BYTES: usize = 100;
 /// any script are kept (`霧の中` stays `霧の中`); other characters become `_`.
 /// A name with nothing left (`🌫🌫`) or cut to length gets a hash of the full
 /// name, so that different scenes never share a directory.
-fn sanitize_name(name: &str) -> String {
+pub(crate) fn sanitize_name(name: &str) -> String {
     let mut out = String::new();
     for c in name.trim().chars() {
         let keep = c.is_alphanumeric() || c == '-' || c == '.';
@@ -306,23 +321,29 @@ fn sanitize_name(name: &str) -> String {
 }
 
 fn run_render(args: RenderArgs) -> Result<(), CliError> {
-    let scene: Scene = match &args.scene {
-        Some(path) => scene::load_scene_file(path)?,
-        None => {
-            eprintln!("using the embedded default scene");
-            scene::default_scene()
-        }
-    };
-    let out_dir = args.out.clone().unwrap_or_else(|| Path::new("out").join(sanitize_name(&scene.name)));
+    let source = cli::shard::load_scene_source(args.scene.as_deref())?;
+    let scene = &source.scene;
     let opts = RenderOptions { photons: args.photons, seed: args.seed, threads: args.threads };
-    match cli::run_size::judge(&scene, &opts, args.mode, args.yes)? {
+    if args.mpi {
+        return cli::mpi::render_mpi(&source, &opts, args.mode, args.out.as_deref());
+    }
+    // A shard is judged by its own share of the photons.
+    let share = match args.shard {
+        Some(s) => engine::runner::ChunkSet::shard(opts.photons, s.index, s.count).photons(opts.photons),
+        None => opts.photons,
+    };
+    match cli::run_size::judge(scene, &RenderOptions { photons: share.max(1), ..opts.clone() }, args.mode, args.yes)? {
         cli::run_size::Verdict::Go => {}
         cli::run_size::Verdict::Note(estimate) => eprintln!("note: {estimate}"),
         cli::run_size::Verdict::NeedsYes(estimate) => return Err(CliError::TooLong(estimate)),
     }
-
-    let result = render_with_progress(&scene, &opts, args.mode)?;
-    let files = output::write_outputs(&out_dir, &scene, &result)?;
+    let out_dir = args.out.clone().unwrap_or_else(|| Path::new("out").join(sanitize_name(&scene.name)));
+    if let Some(shard) = args.shard {
+        cli::shard::render_shard(&source, &opts, args.mode, shard, &out_dir)?;
+        return Ok(());
+    }
+    let result = render_with_progress(scene, &opts, args.mode)?;
+    let files = output::write_outputs(&out_dir, scene, &result)?;
     print_report(&files.dir, &result);
     Ok(())
 }
@@ -330,54 +351,7 @@ fn run_render(args: RenderArgs) -> Result<(), CliError> {
 /// Runs the engine with a progress bar on stderr that appears only once the
 /// run has lasted a second (and only when stderr is a terminal).
 fn render_with_progress(scene: &Scene, opts: &RenderOptions, mode: engine::Mode) -> Result<RenderResult, EngineError> {
-    let bar = ProgressBar::with_draw_target(Some(opts.photons), ProgressDrawTarget::hidden());
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} photons ({rate}, eta {eta})",
-        )
-        .expect("valid progress template")
-        .with_key("rate", |state: &ProgressState, w: &mut dyn std::fmt::Write| {
-            let _ = write!(w, "{:.3e} photons/s", state.per_sec());
-        }),
-    );
-    // Workers may report out of order; show the largest count seen.
-    let done = AtomicU64::new(0);
-    // Without a terminal (CI logs, pipes) the bar draws nothing: a plain
-    // line every 10 % instead, once the run has lasted a second.
-    let plain = !std::io::stderr().is_terminal();
-    let printed_tenths = AtomicU64::new(0);
-    let t0 = Instant::now();
-    let progress = |n: u64, total: u64| {
-        let previous = done.fetch_max(n, Ordering::Relaxed);
-        if n > previous {
-            if total != opts.photons {
-                bar.set_length(total);
-            }
-            bar.set_position(n);
-            let tenths = n * 10 / total.max(1);
-            let elapsed = t0.elapsed().as_secs_f64();
-            if plain && elapsed >= 1.0 && tenths > printed_tenths.fetch_max(tenths, Ordering::Relaxed) {
-                let eta = elapsed * (total - n) as f64 / n as f64;
-                eprintln!("render: {} % ({n}/{total} photons, {elapsed:.1} s, eta {eta:.0} s)", tenths * 10);
-            }
-        }
-    };
-
-    let (stop_tx, stop_rx) = mpsc::channel::<()>();
-    let revealer = {
-        let bar = bar.clone();
-        std::thread::spawn(move || {
-            if let Err(mpsc::RecvTimeoutError::Timeout) = stop_rx.recv_timeout(Duration::from_secs(1)) {
-                bar.set_draw_target(ProgressDrawTarget::stderr());
-                bar.enable_steady_tick(Duration::from_millis(200));
-            }
-        })
-    };
-    let result = engine::render_with(scene, opts, mode, &mut [], Some(&progress));
-    drop(stop_tx);
-    let _ = revealer.join();
-    bar.finish_and_clear();
-    result
+    cli::progress::with_progress(opts.photons, |progress| engine::render_with(scene, opts, mode, &mut [], Some(progress)))
 }
 
 fn run_bench(args: BenchArgs) -> Result<(), CliError> {
@@ -455,7 +429,7 @@ fn run_bench(args: BenchArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-fn print_report(dir: &Path, r: &RenderResult) {
+pub(crate) fn print_report(dir: &Path, r: &RenderResult) {
     let n = r.photons;
     let rate = if r.wall_s > 0.0 { r.photons as f64 / r.wall_s } else { 0.0 };
     let received = r.received[0];

@@ -6,6 +6,7 @@
 pub mod aperture;
 pub mod camera;
 pub mod estimator;
+pub mod exact_sum;
 pub mod fom;
 pub mod geometry;
 pub mod local_estimate;
@@ -16,6 +17,7 @@ pub mod result;
 pub mod runner;
 pub mod source;
 pub mod stratify;
+pub mod sums;
 pub mod transport;
 pub mod variance_reduction;
 

@@ -1,8 +1,11 @@
 //! Parallel driver. Photons are split into fixed-size chunks, each with its
-//! own PCG stream (stream number = chunk index), run on worker threads, and
-//! merged strictly in chunk order as they finish, so the output is
-//! bit-identical whatever the thread count, and memory holds only the few
-//! chunks waiting for their turn (not the run's photon count).
+//! own PCG stream (stream number = chunk index), run on worker threads and
+//! added into order-independent integer sums ([`super::sums`]), so the
+//! output is bit-identical whatever the thread count and however the run is
+//! split over processes ([`ChunkSet`]: shards, MPI ranks). Chunks are
+//! handed to the merge in chunk order (output sinks see detections in a
+//! fixed order), and memory holds only the few chunks waiting for their
+//! turn, not the run's photon count.
 
 use super::camera::CameraModel;
 use super::estimator::{Detection, DirectCapture, Estimator, HistorySink};
@@ -10,6 +13,7 @@ use super::geometry::Geometry;
 use super::local_estimate::{ApertureSampling, SemiAnalytic};
 use super::medium::StratifiedMedium;
 use super::result::{EnergyBudget, RenderResult, Tally, ORDER_CLASSES};
+use super::sums::RunSums;
 use super::source::{splitmix64, SourceSet, Uniform};
 use super::stratify::{HistoryStratum, Stratum};
 use super::transport::{run_history, HistoryCounts, World};
@@ -54,11 +58,11 @@ struct ChunkOutput {
     tallies: Tallies,
     budget: EnergyBudget,
     counts: HistoryCounts,
+    photons: u64,
 }
 
 /// Per-history tallies: each history's total contribution to a quantity is
 /// squared before summing, which gives the standard errors.
-#[derive(Clone)]
 struct Tallies {
     waveform: Vec<Vec<Tally>>,
     waveform_total: Vec<Tally>,
@@ -116,33 +120,12 @@ impl Tallies {
             add(&mut self.waveform_total[bin as usize], bin_total);
         }
     }
-
-    fn merge(&mut self, o: &Tallies) {
-        for (a, b) in self.waveform.iter_mut().flatten().zip(o.waveform.iter().flatten()) {
-            merge(a, b);
-        }
-        for (a, b) in self.waveform_total.iter_mut().zip(&o.waveform_total) {
-            merge(a, b);
-        }
-        for k in 0..4 {
-            merge(&mut self.received[k], &o.received[k]);
-            for ord in 0..ORDER_CLASSES {
-                merge(&mut self.by_order[ord][k], &o.by_order[ord][k]);
-            }
-        }
-    }
 }
 
 #[inline]
 fn add(t: &mut Tally, x: f64) {
     t.sum += x;
     t.sum_sq += x * x;
-}
-
-#[inline]
-fn merge(a: &mut Tally, b: &Tally) {
-    a.sum += b.sum;
-    a.sum_sq += b.sum_sq;
 }
 
 /// The scene turned into transport structures, built once per render.
@@ -209,6 +192,87 @@ pub fn render_with(
     sinks: &mut [&mut dyn OutputSink],
     progress: Option<Progress>,
 ) -> Result<RenderResult, EngineError> {
+    let start = Instant::now();
+    let all = ChunkSet::all(opts.photons);
+    let (sums, threads) = render_part(scene, opts, mode, all, sinks, progress)?;
+    Ok(sums.to_result(scene, mode.name(), opts.seed, threads, start.elapsed().as_secs_f64()))
+}
+
+/// Chunks in a run of `photons` photons.
+pub fn chunk_count(photons: u64) -> u64 {
+    photons.div_ceil(CHUNK_PHOTONS)
+}
+
+/// The chunks of a run that one process computes: every `step`-th chunk
+/// from `first`, below `end`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ChunkSet {
+    pub first: u64,
+    pub end: u64,
+    pub step: u64,
+}
+
+impl ChunkSet {
+    /// Every chunk of a run of `photons` photons.
+    pub fn all(photons: u64) -> Self {
+        Self { first: 0, end: chunk_count(photons), step: 1 }
+    }
+
+    /// Shard `k` of `n` (0 ≤ k < n): a contiguous run of chunks, the shards
+    /// together covering every chunk once, their sizes differing by one at
+    /// most. A shard may be empty when there are more shards than chunks.
+    pub fn shard(photons: u64, k: u64, n: u64) -> Self {
+        let chunks = chunk_count(photons) as u128;
+        let bound = |i: u64| (chunks * i as u128 / n.max(1) as u128) as u64;
+        Self { first: bound(k), end: bound(k + 1), step: 1 }
+    }
+
+    /// Rank `rank` of `size`: every `size`-th chunk, so that ranks share
+    /// the costly and the cheap parts of a run alike.
+    pub fn strided(photons: u64, rank: u64, size: u64) -> Self {
+        Self { first: rank, end: chunk_count(photons), step: size.max(1) }
+    }
+
+    pub fn len(&self) -> u64 {
+        if self.first >= self.end { 0 } else { (self.end - self.first).div_ceil(self.step) }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The `i`-th chunk of the set.
+    pub fn get(&self, i: u64) -> u64 {
+        self.first + i * self.step
+    }
+
+    /// Photons in chunk `chunk` of a run of `total` photons.
+    pub fn chunk_photons(chunk: u64, total: u64) -> u64 {
+        CHUNK_PHOTONS.min(total - chunk * CHUNK_PHOTONS)
+    }
+
+    /// Photons in the set's chunks.
+    pub fn photons(&self, total: u64) -> u64 {
+        if self.is_empty() {
+            return 0;
+        }
+        let last = self.get(self.len() - 1);
+        (self.len() - 1) * CHUNK_PHOTONS + Self::chunk_photons(last, total)
+    }
+}
+
+/// Runs the chunks of `set` of a render of `opts.photons` photons and
+/// returns their totals (and the thread count used); the totals of the
+/// sets that cover a run add up to the run's, bit for bit. `sinks` see the
+/// detections in chunk order; `progress` counts the set's photons.
+pub fn render_part(
+    scene: &Scene,
+    opts: &RenderOptions,
+    mode: Mode,
+    set: ChunkSet,
+    sinks: &mut [&mut dyn OutputSink],
+    progress: Option<Progress>,
+) -> Result<(RunSums, usize), EngineError> {
     if opts.photons == 0 {
         return Err(EngineError::NoPhotons);
     }
@@ -226,7 +290,6 @@ pub fn render_with(
             .filter(|&n| n > 0)
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
     });
-    let start = Instant::now();
     let prepared = Prepared::new(scene);
     let photon_weight_j = prepared.sources.total_energy_j / opts.photons as f64;
     let world = World {
@@ -253,23 +316,15 @@ pub fn render_with(
     };
     let bins = scene.time_bins.bins;
     let pixels = scene.camera.pixels * scene.camera.pixels;
-    let mut cube = vec![0.0f64; bins * pixels * 4];
-    let mut tallies = Tallies::new(bins);
-    let mut budget = EnergyBudget::default();
-    let mut counts = HistoryCounts::default();
-    let chunks = opts.photons.div_ceil(CHUNK_PHOTONS);
-    let mut done = 0u64;
-    let run = |c: u64| {
-        let n = CHUNK_PHOTONS.min(opts.photons - c * CHUNK_PHOTONS);
-        run_chunk(&world, estimator, opts.seed, c, n, opts.photons, bins)
+    let mut sums = RunSums::new(bins, pixels, photon_weight_j);
+    let scale = sums.cube_scale();
+    let set_photons = set.photons(opts.photons);
+    let run = |i: u64| {
+        let c = set.get(i);
+        run_chunk(&world, estimator, opts.seed, c, ChunkSet::chunk_photons(c, opts.photons), opts.photons, bins)
     };
-    run_in_chunk_order(chunks, threads, run, |c, out| {
-        for d in &out.detections {
-            let i = (d.bin as usize * pixels + d.pixel as usize) * 4;
-            for k in 0..4 {
-                cube[i + k] += d.stokes_j[k];
-            }
-        }
+    run_in_chunk_order(set.len(), threads, run, |_, out| {
+        sums.add_detections(&scale, &out.detections);
         if !sinks.is_empty() {
             let mut begin = 0;
             for &end in &out.history_ends {
@@ -284,40 +339,14 @@ pub fn render_with(
                 begin = end as usize;
             }
         }
-        tallies.merge(&out.tallies);
-        budget.add(&out.budget);
-        counts.scatterings += out.counts.scatterings;
-        counts.reflections += out.counts.reflections;
-        counts.vr.add(&out.counts.vr);
-        done = ((c + 1) * CHUNK_PHOTONS).min(opts.photons);
+        let t = &out.tallies;
+        sums.add_chunk_tallies(&t.waveform, &t.waveform_total, &t.received, &t.by_order, &out.budget, &out.counts, out.photons);
         if let Some(p) = progress {
-            p(done, opts.photons);
+            p(sums.photons, set_photons);
         }
     });
-    debug_assert_eq!(done, opts.photons);
-    Ok(RenderResult {
-        scene_name: scene.name.clone(),
-        scene_hash: scene.hash.clone(),
-        seed: opts.seed,
-        photons: opts.photons,
-        interactions: counts.scatterings + counts.reflections,
-        scatterings: counts.scatterings,
-        wall_s: start.elapsed().as_secs_f64(),
-        threads,
-        time_bins: scene.time_bins,
-        width: scene.camera.pixels,
-        height: scene.camera.pixels,
-        pixel_pitch_m: scene.camera.pixel_pitch_m,
-        cube,
-        waveform: tallies.waveform,
-        waveform_total: tallies.waveform_total,
-        received: tallies.received,
-        received_by_order: tallies.by_order,
-        budget,
-        refractive_index: scene.medium.refractive_index,
-        mode: mode.name().to_string(),
-        variance_reduction: counts.vr,
-    })
+    debug_assert_eq!(sums.photons, set_photons);
+    Ok((sums, threads))
 }
 
 /// Runs chunks 0 … `chunks` − 1 on `threads` workers and hands each output
@@ -404,6 +433,7 @@ fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, ph
         tallies: Tallies::new(bins),
         budget: EnergyBudget::default(),
         counts: HistoryCounts::default(),
+        photons,
     };
     for j in 0..photons {
         sink.detections.clear();

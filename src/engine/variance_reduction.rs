@@ -31,7 +31,7 @@ use serde::Serialize;
 use std::f64::consts::PI;
 
 /// What variance reduction did in a render, summed over all photons.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
 pub struct VrCounts {
     /// Forced-collision splits: uncollided branches created.
     pub forced_splits: u64,

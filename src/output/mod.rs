@@ -16,6 +16,7 @@
 mod csv;
 mod json;
 mod npy;
+pub mod partial;
 mod png;
 
 pub use self::npy::{npy_header, read_npy_f32};

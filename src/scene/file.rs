@@ -39,6 +39,14 @@ pub fn load_scene_file(path: &Path) -> std::result::Result<Scene, SceneError> {
     parse(&text, path)
 }
 
+/// As [`load_scene_file`], also returning the text read (what a partial
+/// result carries so that the merge needs no copy of the file).
+pub fn load_scene_file_with_text(path: &Path) -> std::result::Result<(Scene, String), SceneError> {
+    let text = read_text(path, SCENE_LIMIT).map_err(|source| SceneError::Io { file: path.to_path_buf(), source })?;
+    let scene = parse(&text, path)?;
+    Ok((scene, text))
+}
+
 /// Parses and validates scene-file `text`; `file_name` is used in error
 /// messages and its stem is the default scene name.
 pub fn parse_scene_str(text: &str, file_name: &str) -> std::result::Result<Scene, SceneError> {

@@ -1,0 +1,173 @@
+//! `undique render --mpi`: one render shared by the ranks of an MPI job.
+//!
+//! Rank r runs every R-th chunk from chunk r (costly and cheap parts of a
+//! run spread alike), sends its integer sums to rank 0, which checks that
+//! every rank rendered the same run, adds them up (exactly, so in any
+//! order: the result is bit-identical to one process) and writes the
+//! outputs. Only rank 0 shows progress. A rank that fails aborts the whole
+//! job with its reason (MPI_Abort), and a panic does the same through a
+//! panic hook, so that no rank waits forever for a dead one.
+//!
+//! Built only with `--features mpi` (the `mpi` crate on the system's MPI,
+//! OpenMPI from Debian's packages in CI); the default build answers
+//! `--mpi` with how to get it.
+
+use super::shard::SceneSource;
+use std::path::Path;
+use undique::engine::{self, RenderOptions};
+
+#[cfg(not(feature = "mpi"))]
+pub fn render_mpi(_: &SceneSource, _: &RenderOptions, _: engine::Mode, _: Option<&Path>) -> Result<(), crate::CliError> {
+    Err(crate::CliError::Unsupported(
+        "this undique was built without MPI: build it with `cargo build --release --features mpi` \
+         (needs an MPI library and its compiler wrapper, e.g. Debian's openmpi-bin and libopenmpi-dev, and libclang-dev), \
+         or split the run with `render --shard K/N` and `undique merge`"
+            .into(),
+    ))
+}
+
+#[cfg(feature = "mpi")]
+pub use with_mpi::render_mpi;
+
+#[cfg(feature = "mpi")]
+mod with_mpi {
+    use super::*;
+    use crate::cli::shard::{header_for, Shard};
+    use mpi::traits::*;
+    use std::time::Instant;
+    use undique::engine::runner::{render_part, ChunkSet};
+    use undique::engine::sums::RunSums;
+    use undique::output::partial::{decode_sums, encode_sums, PartialHeader};
+
+    /// Largest piece of one message: MPI counts are 32-bit.
+    const PIECE_BYTES: usize = 1 << 30;
+    /// Exit code of a job aborted by a failing rank.
+    const ABORT_CODE: i32 = 3;
+
+    /// Sends `bytes` to `dest` as a length, then pieces of at most a GiB.
+    fn send_bytes<D: Destination>(dest: &D, bytes: &[u8]) {
+        dest.send(&(bytes.len() as u64));
+        for piece in bytes.chunks(PIECE_BYTES) {
+            dest.send(piece);
+        }
+    }
+
+    fn receive_bytes<S: Source>(src: &S) -> Vec<u8> {
+        let (len, _) = src.receive::<u64>();
+        let mut out = Vec::with_capacity(len as usize);
+        while (out.len() as u64) < len {
+            let (piece, _) = src.receive_vec::<u8>();
+            out.extend_from_slice(&piece);
+        }
+        out
+    }
+
+    /// Ends the whole job with `message`, from any rank.
+    fn fail(world: &mpi::topology::SimpleCommunicator, message: &str) -> ! {
+        eprintln!("error: MPI rank {} of {}: {message}; aborting the job", world.rank(), world.size());
+        world.abort(ABORT_CODE)
+    }
+
+    pub fn render_mpi(
+        source: &SceneSource,
+        opts: &RenderOptions,
+        mode: engine::Mode,
+        out: Option<&Path>,
+    ) -> Result<(), crate::CliError> {
+        let t0 = Instant::now();
+        let Some(universe) = mpi::initialize() else {
+            return Err(crate::CliError::Unsupported("MPI was already initialized in this process".into()));
+        };
+        // A panic would unwind into MPI_Finalize and wait there for the
+        // others forever: abort the job instead.
+        let default_hook = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            default_hook(info);
+            mpi::topology::SimpleCommunicator::world().abort(ABORT_CODE);
+        }));
+        let world = universe.world();
+        let (rank, size) = (world.rank() as u64, world.size() as u64);
+        let set = ChunkSet::strided(opts.photons, rank, size);
+        let scene = &source.scene;
+        let total = opts.photons;
+        let rendered = if rank == 0 {
+            eprintln!("mpi: {size} ranks, {} chunks of the run each (about)", ChunkSet::all(total).end.div_ceil(size));
+            let mine = set.photons(total).max(1);
+            // Rank 0's share, scaled to the whole run: progress is shown once.
+            crate::cli::progress::with_progress(total, |progress| {
+                let scaled = |done: u64, _: u64| progress((done as u128 * total as u128 / mine as u128) as u64, total);
+                render_part(scene, opts, mode, set, &mut [], Some(&scaled))
+            })
+        } else {
+            render_part(scene, opts, mode, set, &mut [], None)
+        };
+        let (sums, threads) = match rendered {
+            Ok(x) => x,
+            Err(e) => fail(&world, &format!("render failed: {e}")),
+        };
+        if let Some(r) = std::env::var("UNDIQUE_MPI_FAULT_RANK").ok().and_then(|v| v.parse::<u64>().ok()) {
+            // Fault injection for the test of a failing rank (tests/mpi.sh).
+            if r == rank {
+                fail(&world, "injected failure (UNDIQUE_MPI_FAULT_RANK)");
+            }
+        }
+        let header = header_for(source, opts, mode, Shard { index: rank, count: size }, set, &sums, threads, t0.elapsed().as_secs_f64());
+        if rank != 0 {
+            let root = world.process_at_rank(0);
+            send_bytes(&root, &serde_json::to_vec(&header).expect("header serializes"));
+            let mut body = Vec::new();
+            encode_sums(&sums, &mut body);
+            send_bytes(&root, &body);
+            drop(universe);
+            return Ok(());
+        }
+        let mut total_sums = sums;
+        let mut most_threads = threads;
+        for r in 1..size {
+            let from = world.process_at_rank(r as i32);
+            let theirs: PartialHeader = match serde_json::from_slice(&receive_bytes(&from)) {
+                Ok(h) => h,
+                Err(e) => fail(&world, &format!("rank {r} sent an unreadable header: {e}")),
+            };
+            let same = theirs.scene_hash == header.scene_hash
+                && theirs.seed == header.seed
+                && theirs.photons == header.photons
+                && theirs.mode == header.mode
+                && theirs.version == header.version;
+            if !same {
+                fail(
+                    &world,
+                    &format!(
+                        "rank {r} rendered another run (scene {} seed {} photons {} mode {} version {}; rank 0: scene {} seed {} photons {} mode {} version {})",
+                        theirs.scene_hash, theirs.seed, theirs.photons, theirs.mode, theirs.version,
+                        header.scene_hash, header.seed, header.photons, header.mode, header.version
+                    ),
+                );
+            }
+            let mut part = RunSums::new(theirs.bins, theirs.pixels, f64::from_bits(theirs.photon_weight_bits));
+            if let Err(e) = decode_sums(&mut part, &receive_bytes(&from)) {
+                fail(&world, &format!("rank {r} sent unreadable sums: {e}"));
+            }
+            part.scatterings = theirs.scatterings;
+            part.reflections = theirs.reflections;
+            part.vr = theirs.variance_reduction;
+            part.chunks = theirs.chunks_done;
+            part.photons = theirs.photons_done;
+            if let Err(e) = total_sums.merge(&part) {
+                fail(&world, &format!("rank {r}: {e}"));
+            }
+            most_threads = most_threads.max(theirs.threads);
+        }
+        if total_sums.photons != total {
+            fail(&world, &format!("the ranks rendered {} photons of {total}", total_sums.photons));
+        }
+        let result = total_sums.to_result(scene, mode.name(), opts.seed, most_threads, t0.elapsed().as_secs_f64());
+        let out_dir = out.map(Path::to_path_buf).unwrap_or_else(|| Path::new("out").join(crate::sanitize_name(&scene.name)));
+        let written = undique::output::write_outputs(&out_dir, scene, &result);
+        drop(universe);
+        let written = written?;
+        println!("mpi:         {size} ranks");
+        crate::print_report(&written.dir, &result);
+        Ok(())
+    }
+}

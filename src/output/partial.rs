@@ -1,0 +1,502 @@
+//! Partial results: what one shard of a split render writes
+//! (`undique render --shard K/N`) and `undique merge` adds up into the
+//! outputs of the whole run, bit-identical to one process.
+//!
+//! A partial holds the order-independent integer sums of its chunks
+//! ([`RunSums`]) and a header that says which run they belong to: the
+//! scene's hash and text, the seed, the photon count, the mode, the crate
+//! version, the shard and its chunks. File layout, little-endian:
+//!
+//! ```text
+//! magic   8 bytes  "UNDQPART"
+//! format  u32      FORMAT
+//! header  u32 length + JSON (PartialHeader)
+//! body    u64 length, then
+//!         cube: bins × pixels × 4 i128, each zigzag LEB128 (a zero cell,
+//!         most of them, takes one byte); waveform: 4 × bins tallies;
+//!         waveform_total: bins tallies; received: 4 tallies;
+//!         received_by_order: 4 × 4 tallies; budget: 8 wide sums
+//!         (a tally = sum, sum of squares; a wide sum = 32 bytes, low half first)
+//! crc     u64      CRC-64/XZ of every byte before it
+//! ```
+//!
+//! Written atomically (temporary file, sync, rename). On reading, the
+//! header length, then the body length implied by the header, are checked
+//! against the file size before anything is allocated, and the CRC must
+//! agree: a truncated, corrupt or foreign file is refused with the reason.
+
+use super::{write_atomic, OutputError};
+use crate::engine::exact_sum::WideSum;
+use crate::engine::result::ORDER_CLASSES;
+use crate::engine::runner::{ChunkSet, CHUNK_PHOTONS};
+use crate::engine::sums::{RunSums, WideTally, BUDGET_FIELDS};
+use crate::engine::variance_reduction::VrCounts;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+
+pub const MAGIC: &[u8; 8] = b"UNDQPART";
+pub const FORMAT: u32 = 1;
+/// File name extension of partial results.
+pub const EXTENSION: &str = "undqpart";
+/// Longest header accepted (it carries the scene text, itself at most 1 MiB).
+const MAX_HEADER_BYTES: u64 = 4 << 20;
+static CRC: crc::Crc<u64> = crc::Crc::<u64>::new(&crc::CRC_64_XZ);
+
+/// Which run a partial belongs to, and which part of it it is.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PartialHeader {
+    /// Version of undique that rendered it: parts of different versions
+    /// are not merged (the physics may differ).
+    pub version: String,
+    pub scene_name: String,
+    pub scene_hash: String,
+    /// Where the scene was read from (its tabulated files are found next to it).
+    pub scene_file: String,
+    /// The scene file's text.
+    pub scene_toml: String,
+    pub seed: u64,
+    /// Photons of the whole run.
+    pub photons: u64,
+    /// Photons per chunk (part of what a seed means).
+    pub chunk_photons: u64,
+    /// `Mode::name` of the estimator.
+    pub mode: String,
+    pub shard: u64,
+    pub shards: u64,
+    pub chunks: ChunkRange,
+    pub bins: usize,
+    pub pixels: usize,
+    /// Bits of the photon weight (J), the unit of the sums.
+    pub photon_weight_bits: u64,
+    /// What the part holds: chunks and photons done, events.
+    pub chunks_done: u64,
+    pub photons_done: u64,
+    pub scatterings: u64,
+    pub reflections: u64,
+    pub variance_reduction: VrCounts,
+    /// How it ran (not part of the result).
+    pub threads: usize,
+    pub wall_s: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ChunkRange {
+    pub first: u64,
+    pub end: u64,
+    pub step: u64,
+}
+
+impl From<ChunkSet> for ChunkRange {
+    fn from(c: ChunkSet) -> Self {
+        Self { first: c.first, end: c.end, step: c.step }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PartialError {
+    #[error("{}: {message}", path.display())]
+    Unreadable { path: PathBuf, message: String },
+    #[error("{0}")]
+    Mismatch(String),
+    #[error(transparent)]
+    Output(#[from] OutputError),
+}
+
+/// The file name of shard `k` of `n`: `partial-0003-of-0010.undqpart`.
+pub fn file_name(k: u64, n: u64) -> String {
+    let digits = n.to_string().len().max(4);
+    format!("partial-{k:0digits$}-of-{n:0digits$}.{EXTENSION}")
+}
+
+/// Longest LEB128 encoding of a 128-bit value.
+const MAX_VARINT_BYTES: u64 = 19;
+
+/// Bytes of the fixed-size part of a body (everything but the cube).
+fn tally_bytes(bins: usize) -> Option<u64> {
+    let tallies = (ORDER_CLASSES as u64 + 1).checked_mul(bins as u64)? + 4 + 4 * ORDER_CLASSES as u64;
+    tallies.checked_mul(64)?.checked_add(BUDGET_FIELDS as u64 * 32)
+}
+
+/// Most bytes the body of sums of `bins` bins and `pixels` pixels can take.
+pub fn max_body_len(bins: usize, pixels: usize) -> Option<u64> {
+    let cells = (bins as u64).checked_mul(pixels as u64)?.checked_mul(4)?;
+    cells.checked_mul(MAX_VARINT_BYTES)?.checked_add(tally_bytes(bins)?)
+}
+
+fn put_varint(out: &mut Vec<u8>, x: i128) {
+    let mut z = ((x << 1) ^ (x >> 127)) as u128;
+    while z >= 0x80 {
+        out.push((z as u8) | 0x80);
+        z >>= 7;
+    }
+    out.push(z as u8);
+}
+
+fn get_varint(bytes: &[u8], at: &mut usize) -> Result<i128, String> {
+    let mut z: u128 = 0;
+    for shift in (0..MAX_VARINT_BYTES as u32 * 7).step_by(7) {
+        let Some(&b) = bytes.get(*at) else { return Err("the cube ends inside a value".into()) };
+        *at += 1;
+        if shift == 126 && b > 0x03 {
+            return Err("a cube value overflows 128 bits".into());
+        }
+        z |= ((b & 0x7f) as u128) << shift;
+        if b & 0x80 == 0 {
+            return Ok(((z >> 1) as i128) ^ -((z & 1) as i128));
+        }
+    }
+    Err("a cube value overflows 128 bits".into())
+}
+
+/// The sums as bytes (the body of a partial file; also what MPI ranks send).
+pub fn encode_sums(s: &RunSums, out: &mut Vec<u8>) {
+    for &c in &s.cube {
+        put_varint(out, c);
+    }
+    let tally = |out: &mut Vec<u8>, t: &WideTally| {
+        out.extend_from_slice(&t.sum.to_le_bytes());
+        out.extend_from_slice(&t.sum_sq.to_le_bytes());
+    };
+    for t in s.waveform.iter().chain(&s.waveform_total).chain(&s.received).chain(s.received_by_order.iter().flatten()) {
+        tally(out, t);
+    }
+    for b in &s.budget {
+        out.extend_from_slice(&b.to_le_bytes());
+    }
+}
+
+/// Reads sums encoded by [`encode_sums`] into `s` (of the right shape),
+/// replacing its arrays; every byte of `bytes` must be used.
+pub fn decode_sums(s: &mut RunSums, bytes: &[u8]) -> Result<(), String> {
+    let mut at = 0;
+    for c in s.cube.iter_mut() {
+        *c = get_varint(bytes, &mut at)?;
+    }
+    let fixed = tally_bytes(s.bins).ok_or("size overflows")?;
+    let mut rest = &bytes[at..];
+    if rest.len() as u64 != fixed {
+        return Err(format!("{} bytes after the cube, {fixed} expected", rest.len()));
+    }
+    let mut wide = || {
+        let (b, r) = rest.split_at(32);
+        rest = r;
+        WideSum::from_le_bytes(b.try_into().expect("32 bytes"))
+    };
+    let tallies = s
+        .waveform
+        .iter_mut()
+        .chain(s.waveform_total.iter_mut())
+        .chain(s.received.iter_mut())
+        .chain(s.received_by_order.iter_mut().flatten());
+    for t in tallies {
+        t.sum = wide();
+        t.sum_sq = wide();
+    }
+    for b in s.budget.iter_mut() {
+        *b = wide();
+    }
+    Ok(())
+}
+
+/// Writes a partial result to `path`.
+pub fn write_partial(path: &Path, header: &PartialHeader, sums: &RunSums) -> Result<(), OutputError> {
+    let json = serde_json::to_vec(header).expect("header serializes");
+    let mut bytes = Vec::new();
+    bytes.extend_from_slice(MAGIC);
+    bytes.extend_from_slice(&FORMAT.to_le_bytes());
+    bytes.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    bytes.extend_from_slice(&json);
+    let mut body = Vec::new();
+    encode_sums(sums, &mut body);
+    bytes.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    bytes.extend_from_slice(&body);
+    drop(body);
+    let crc = CRC.checksum(&bytes);
+    write_atomic(path, |w| {
+        w.write_all(&bytes)?;
+        w.write_all(&crc.to_le_bytes())
+    })
+}
+
+/// Reads and checks the header of a partial result (not its body).
+pub fn read_partial_header(path: &Path) -> Result<PartialHeader, PartialError> {
+    Ok(open_partial(path)?.1)
+}
+
+/// Opens a partial result: the reader positioned at the body, the header,
+/// the bytes before the body (for the checksum) and the body length, all
+/// checked against the file size.
+fn open_partial(path: &Path) -> Result<(std::io::BufReader<std::fs::File>, PartialHeader, Vec<u8>, u64), PartialError> {
+    let bad = |message: String| PartialError::Unreadable { path: path.to_path_buf(), message };
+    let meta = std::fs::metadata(path).map_err(|e| bad(e.to_string()))?;
+    if !meta.is_file() {
+        return Err(bad("not a regular file".into()));
+    }
+    let size = meta.len();
+    let mut file = std::io::BufReader::new(std::fs::File::open(path).map_err(|e| bad(e.to_string()))?);
+    let mut head = vec![0u8; 16];
+    file.read_exact(&mut head).map_err(|_| bad("too short to be a partial result".into()))?;
+    if &head[..8] != MAGIC {
+        return Err(bad("not a partial result (no UNDQPART magic)".into()));
+    }
+    let format = u32::from_le_bytes(head[8..12].try_into().expect("4 bytes"));
+    if format != FORMAT {
+        return Err(bad(format!("partial-result format {format}, this undique reads format {FORMAT}")));
+    }
+    let header_len = u32::from_le_bytes(head[12..16].try_into().expect("4 bytes")) as u64;
+    if header_len > MAX_HEADER_BYTES || 16 + header_len + 16 > size {
+        return Err(bad(format!("header of {header_len} bytes does not fit a file of {size} bytes (truncated?)")));
+    }
+    head.resize(16 + header_len as usize, 0);
+    file.read_exact(&mut head[16..]).map_err(|e| bad(e.to_string()))?;
+    let header: PartialHeader =
+        serde_json::from_slice(&head[16..]).map_err(|e| bad(format!("header is not a partial-result header: {e}")))?;
+    let mut len = [0u8; 8];
+    file.read_exact(&mut len).map_err(|_| bad("truncated before its body".into()))?;
+    head.extend_from_slice(&len);
+    let body = u64::from_le_bytes(len);
+    let most = max_body_len(header.bins, header.pixels).ok_or_else(|| bad("header gives an impossible size".into()))?;
+    if body > most || size != 16 + header_len + 8 + body + 8 {
+        return Err(bad(format!(
+            "{size} bytes, which its header ({} bins × {} pixels, body of {body} bytes) does not account for (truncated or damaged)",
+            header.bins, header.pixels
+        )));
+    }
+    Ok((file, header, head, body))
+}
+
+/// Reads a partial result: its header and its sums.
+pub fn read_partial(path: &Path) -> Result<(PartialHeader, RunSums), PartialError> {
+    let bad = |message: String| PartialError::Unreadable { path: path.to_path_buf(), message };
+    let (mut file, header, head, body) = open_partial(path)?;
+    let mut rest = vec![0u8; (body + 8) as usize];
+    file.read_exact(&mut rest).map_err(|e| bad(e.to_string()))?;
+    let (body_bytes, crc_bytes) = rest.split_at(body as usize);
+    let mut digest = CRC.digest();
+    digest.update(&head);
+    digest.update(body_bytes);
+    if digest.finalize() != u64::from_le_bytes(crc_bytes.try_into().expect("8 bytes")) {
+        return Err(bad("checksum mismatch (damaged file)".into()));
+    }
+    let mut sums = RunSums::new(header.bins, header.pixels, f64::from_bits(header.photon_weight_bits));
+    decode_sums(&mut sums, body_bytes).map_err(bad)?;
+    sums.scatterings = header.scatterings;
+    sums.reflections = header.reflections;
+    sums.vr = header.variance_reduction;
+    sums.chunks = header.chunks_done;
+    sums.photons = header.photons_done;
+    Ok((header, sums))
+}
+
+/// The parts of one run, checked and added up.
+pub struct Merged {
+    /// The first part's header (the run's identity).
+    pub header: PartialHeader,
+    pub sums: RunSums,
+    /// Largest thread count and wall time of one part.
+    pub threads: usize,
+    pub wall_s: f64,
+}
+
+/// Checks that the files `paths` are the shards of one run, each once and
+/// none missing (from their headers, before any body is read), then adds
+/// them up one file at a time (in any order: the sums are exact).
+pub fn merge_partials(paths: &[PathBuf]) -> Result<Merged, PartialError> {
+    let mismatch = |m: String| Err(PartialError::Mismatch(m));
+    let headers = paths.iter().map(|p| read_partial_header(p)).collect::<Result<Vec<_>, _>>()?;
+    let (Some(first_path), Some(first)) = (paths.first(), headers.first()) else {
+        return mismatch("no partial results given".into());
+    };
+    let (first_path, first) = (first_path.clone(), first.clone());
+    let mut seen: BTreeMap<u64, PathBuf> = BTreeMap::new();
+    for (path, h) in paths.iter().zip(&headers) {
+        let differs = |what: &str, a: &dyn std::fmt::Display, b: &dyn std::fmt::Display| {
+            PartialError::Mismatch(format!(
+                "{} is not a part of the same run as {}: {what} {a} against {b}",
+                path.display(),
+                first_path.display()
+            ))
+        };
+        if h.scene_hash != first.scene_hash {
+            return Err(differs("scene hash", &h.scene_hash, &first.scene_hash));
+        }
+        if h.seed != first.seed {
+            return Err(differs("seed", &h.seed, &first.seed));
+        }
+        if h.photons != first.photons {
+            return Err(differs("photon count", &h.photons, &first.photons));
+        }
+        if h.mode != first.mode {
+            return Err(differs("mode", &h.mode, &first.mode));
+        }
+        if h.version != first.version {
+            return Err(differs("undique version", &h.version, &first.version));
+        }
+        if h.chunk_photons != first.chunk_photons || h.chunk_photons != CHUNK_PHOTONS {
+            return Err(differs("photons per chunk", &h.chunk_photons, &CHUNK_PHOTONS));
+        }
+        if h.shards != first.shards {
+            return Err(differs("shard count", &h.shards, &first.shards));
+        }
+        if h.shard >= h.shards {
+            return mismatch(format!("{}: shard {} of {} does not exist", path.display(), h.shard, h.shards));
+        }
+        let expected: ChunkRange = ChunkSet::shard(h.photons, h.shard, h.shards).into();
+        if h.chunks != expected || h.chunks_done != ChunkSet::shard(h.photons, h.shard, h.shards).len() {
+            return mismatch(format!(
+                "{}: shard {} of {} should hold chunks {}..{}, it holds {}..{} ({} done)",
+                path.display(),
+                h.shard,
+                h.shards,
+                expected.first,
+                expected.end,
+                h.chunks.first,
+                h.chunks.end,
+                h.chunks_done
+            ));
+        }
+        if let Some(other) = seen.insert(h.shard, path.clone()) {
+            return mismatch(format!(
+                "shard {} of {} is given twice: {} and {}",
+                h.shard,
+                h.shards,
+                other.display(),
+                path.display()
+            ));
+        }
+    }
+    let missing: Vec<u64> = (0..first.shards).filter(|k| !seen.contains_key(k)).collect();
+    if !missing.is_empty() {
+        let list: Vec<String> = missing.iter().take(10).map(|k| k.to_string()).collect();
+        let more = if missing.len() > 10 { format!(" and {} more", missing.len() - 10) } else { String::new() };
+        return mismatch(format!(
+            "{} of {} shards missing: shard {}{more} (expected files like {})",
+            missing.len(),
+            first.shards,
+            list.join(", "),
+            file_name(missing[0], first.shards)
+        ));
+    }
+    let (_, mut total) = read_partial(&first_path)?;
+    let (mut threads, mut wall_s) = (first.threads, first.wall_s);
+    for (path, checked) in paths.iter().zip(&headers).skip(1) {
+        let (h, sums) = read_partial(path)?;
+        if &h != checked {
+            return mismatch(format!("{} changed while it was being merged", path.display()));
+        }
+        total.merge(&sums).map_err(|e| PartialError::Mismatch(format!("{}: {e}", path.display())))?;
+        threads = threads.max(h.threads);
+        wall_s = wall_s.max(h.wall_s);
+    }
+    if total.photons != first.photons {
+        return mismatch(format!("the parts hold {} photons, the run has {}", total.photons, first.photons));
+    }
+    Ok(Merged { header: first, sums: total, threads, wall_s })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn sample_sums() -> RunSums {
+        let mut s = RunSums::new(3, 2, 1.5e-12);
+        for (i, c) in s.cube.iter_mut().enumerate() {
+            *c = match i % 6 {
+                0 => 0,
+                1 => i128::MAX,
+                2 => i128::MIN,
+                3 => -1,
+                4 => (i as i128) << 90,
+                _ => -(i as i128) * 12345,
+            };
+        }
+        s.waveform[4].sum.add_f64(3e-12, 1.5e-12);
+        s.budget[7].add_f64(-2e-13, 1.5e-12);
+        s
+    }
+
+    #[test]
+    fn sums_round_trip_through_bytes() {
+        let s = sample_sums();
+        let mut bytes = Vec::new();
+        encode_sums(&s, &mut bytes);
+        assert!(bytes.len() as u64 <= max_body_len(s.bins, s.pixels).unwrap());
+        let mut back = RunSums::new(3, 2, 1.5e-12);
+        decode_sums(&mut back, &bytes).unwrap();
+        assert_eq!(back, s);
+        // One byte more or less is refused.
+        bytes.push(0);
+        assert!(decode_sums(&mut back, &bytes).is_err());
+        bytes.truncate(bytes.len() - 2);
+        assert!(decode_sums(&mut back, &bytes).is_err());
+    }
+
+    #[test]
+    fn a_damaged_partial_file_is_refused_with_the_reason() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(file_name(0, 1));
+        let sums = sample_sums();
+        let header = PartialHeader {
+            version: "x".into(),
+            scene_name: "s".into(),
+            scene_hash: "h".into(),
+            scene_file: "f".into(),
+            scene_toml: String::new(),
+            seed: 1,
+            photons: 10,
+            chunk_photons: CHUNK_PHOTONS,
+            mode: "direct".into(),
+            shard: 0,
+            shards: 1,
+            chunks: ChunkSet::shard(10, 0, 1).into(),
+            bins: 3,
+            pixels: 2,
+            photon_weight_bits: 1.5e-12f64.to_bits(),
+            chunks_done: 1,
+            photons_done: 10,
+            scatterings: 0,
+            reflections: 0,
+            variance_reduction: VrCounts::default(),
+            threads: 1,
+            wall_s: 0.0,
+        };
+        write_partial(&path, &header, &sums).unwrap();
+        let (h, back) = read_partial(&path).unwrap();
+        assert_eq!((h, back.cube), (header, sums.cube.clone()));
+        let good = std::fs::read(&path).unwrap();
+        let reason = |bytes: &[u8]| {
+            std::fs::write(&path, bytes).unwrap();
+            read_partial(&path).unwrap_err().to_string()
+        };
+        assert!(reason(&good[..good.len() - 1]).contains("truncated"), "{}", reason(&good[..good.len() - 1]));
+        let mut flipped = good.clone();
+        let at = flipped.len() - 20;
+        flipped[at] ^= 1;
+        assert!(reason(&flipped).contains("checksum"));
+        assert!(reason(b"not a partial at all").contains("magic"));
+        assert!(reason(b"UND").contains("too short"));
+    }
+
+    proptest! {
+        #[test]
+        fn decoding_any_bytes_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
+            let mut s = RunSums::new(2, 3, 1.0);
+            let _ = decode_sums(&mut s, &bytes);
+        }
+
+        #[test]
+        fn reading_any_file_never_panics(tail in proptest::collection::vec(any::<u8>(), 0..300), len in 0u32..400) {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("x.undqpart");
+            let mut bytes = MAGIC.to_vec();
+            bytes.extend_from_slice(&FORMAT.to_le_bytes());
+            bytes.extend_from_slice(&len.to_le_bytes());
+            bytes.extend_from_slice(&tail);
+            std::fs::write(&path, &bytes).unwrap();
+            let _ = read_partial(&path);
+        }
+    }
+}
