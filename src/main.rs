@@ -321,7 +321,7 @@ pub(crate) fn sanitize_name(name: &str) -> String {
 }
 
 fn run_render(args: RenderArgs) -> Result<(), CliError> {
-    let source = cli::shard::load_scene_source(args.scene.as_deref())?;
+    let source = cli::shard::load_scene_source(args.scene.as_deref(), args.mpi && !cli::mpi::launched_as_rank_0())?;
     let scene = &source.scene;
     let opts = RenderOptions { photons: args.photons, seed: args.seed, threads: args.threads };
     if args.mpi {

@@ -16,6 +16,16 @@ use super::shard::SceneSource;
 use std::path::Path;
 use undique::engine::{self, RenderOptions};
 
+/// Whether this process is rank 0 of its job, or was not started by an MPI
+/// launcher, read from the launcher's environment (before MPI is
+/// initialized: to say things once, not once per rank).
+pub fn launched_as_rank_0() -> bool {
+    ["OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK", "SLURM_PROCID"]
+        .iter()
+        .find_map(|v| std::env::var(v).ok())
+        .is_none_or(|r| r.trim() == "0")
+}
+
 #[cfg(not(feature = "mpi"))]
 pub fn render_mpi(_: &SceneSource, _: &RenderOptions, _: engine::Mode, _: Option<&Path>) -> Result<(), crate::CliError> {
     Err(crate::CliError::Unsupported(

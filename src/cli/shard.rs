@@ -48,7 +48,8 @@ pub struct SceneSource {
 }
 
 /// Loads the scene of a render (or the embedded default), keeping its text.
-pub fn load_scene_source(path: Option<&Path>) -> Result<SceneSource, SceneError> {
+/// `quiet` leaves out the note about the default scene (MPI ranks but 0).
+pub fn load_scene_source(path: Option<&Path>, quiet: bool) -> Result<SceneSource, SceneError> {
     match path {
         Some(path) => {
             let (scene, toml) = scene::load_scene_file_with_text(path)?;
@@ -57,7 +58,9 @@ pub fn load_scene_source(path: Option<&Path>) -> Result<SceneSource, SceneError>
             Ok(SceneSource { scene, file, toml })
         }
         None => {
-            eprintln!("using the embedded default scene");
+            if !quiet {
+                eprintln!("using the embedded default scene");
+            }
             Ok(SceneSource {
                 scene: scene::default_scene(),
                 file: scene::DEFAULT_SCENE_NAME.to_string(),

@@ -124,14 +124,8 @@ impl WideSum {
         if negative { -value } else { value }
     }
 
-    #[inline]
-    pub fn add(self, o: WideSum) -> WideSum {
-        let (lo, carry) = self.lo.overflowing_add(o.lo);
-        WideSum { lo, hi: self.hi.wrapping_add(o.hi).wrapping_add(carry as u128) }
-    }
-
     pub fn add_f64(&mut self, x: f64, reference: f64) {
-        *self = self.add(WideSum::from_f64(x, reference));
+        *self = *self + WideSum::from_f64(x, reference);
     }
 
     fn from_u64(x: u64) -> WideSum {
@@ -139,7 +133,7 @@ impl WideSum {
     }
 
     fn neg(self) -> WideSum {
-        WideSum { lo: !self.lo, hi: !self.hi }.add(WideSum::from_u64(1))
+        WideSum { lo: !self.lo, hi: !self.hi } + WideSum::from_u64(1)
     }
 
     fn shl(self, s: u32) -> WideSum {
@@ -175,6 +169,18 @@ impl WideSum {
     }
 }
 
+/// Two's-complement addition, wrapping (associative, so only the final
+/// total must be in range).
+impl std::ops::Add for WideSum {
+    type Output = WideSum;
+
+    #[inline]
+    fn add(self, o: WideSum) -> WideSum {
+        let (lo, carry) = self.lo.overflowing_add(o.lo);
+        WideSum { lo, hi: self.hi.wrapping_add(o.hi).wrapping_add(carry as u128) }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -198,13 +204,13 @@ mod tests {
     #[test]
     fn wide_sums_do_not_depend_on_the_grouping() {
         let v = values(10_000);
-        let whole = v.iter().fold(WideSum::ZERO, |a, &x| a.add(WideSum::from_f64(x, 1e-3)));
+        let whole = v.iter().fold(WideSum::ZERO, |a, &x| a + WideSum::from_f64(x, 1e-3));
         for parts in [2, 3, 7, 64] {
             let size = v.len().div_ceil(parts);
             let sums: Vec<WideSum> =
-                v.chunks(size).map(|c| c.iter().fold(WideSum::ZERO, |a, &x| a.add(WideSum::from_f64(x, 1e-3)))).collect();
+                v.chunks(size).map(|c| c.iter().fold(WideSum::ZERO, |a, &x| a + WideSum::from_f64(x, 1e-3))).collect();
             // Merged back to front, to be sure the order does not matter either.
-            let merged = sums.iter().rev().fold(WideSum::ZERO, |a, &s| a.add(s));
+            let merged = sums.iter().rev().fold(WideSum::ZERO, |a, &s| a + s);
             assert_eq!(merged, whole, "{parts} parts");
         }
         // The float sum of the same values does depend on the grouping (which is why this exists).
@@ -224,7 +230,7 @@ mod tests {
             assert!((back - x).abs() <= 2.0f64.powi(-129), "{x:e} came back as {back:e}");
         }
         // A sum that floats get wrong: 1e20 + 1 − 1e20 is exactly 1 here.
-        let s = WideSum::from_f64(1e20, 1.0).add(WideSum::from_f64(1.0, 1.0)).add(WideSum::from_f64(-1e20, 1.0));
+        let s = WideSum::from_f64(1e20, 1.0) + WideSum::from_f64(1.0, 1.0) + WideSum::from_f64(-1e20, 1.0);
         assert_eq!(s.to_f64(1.0), 1.0);
         // The reference scales in and out.
         assert_eq!(WideSum::from_f64(3e-12, 1e-12).to_f64(1e-12), 3e-12);

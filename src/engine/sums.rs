@@ -119,6 +119,7 @@ impl RunSums {
 
     /// Adds one chunk's floating-point tallies (each summed in history
     /// order inside the chunk), budget and counts.
+    #[allow(clippy::too_many_arguments)]
     pub fn add_chunk_tallies(
         &mut self,
         waveform: &[Vec<Tally>],
@@ -144,11 +145,11 @@ impl RunSums {
         for (wide, t) in self.waveform_total.iter_mut().zip(waveform_total) {
             add(wide, t);
         }
-        for k in 0..4 {
-            add(&mut self.received[k], &received[k]);
-            for order in 0..ORDER_CLASSES {
-                add(&mut self.received_by_order[order][k], &received_by_order[order][k]);
-            }
+        for (wide, t) in self.received.iter_mut().zip(received) {
+            add(wide, t);
+        }
+        for (wide, t) in self.received_by_order.iter_mut().flatten().zip(received_by_order.iter().flatten()) {
+            add(wide, t);
         }
         for (wide, x) in self.budget.iter_mut().zip(budget_fields(budget)) {
             wide.add_f64(x, w);
@@ -175,8 +176,8 @@ impl RunSums {
             *a = a.wrapping_add(*b);
         }
         let add = |a: &mut WideTally, b: &WideTally| {
-            a.sum = a.sum.add(b.sum);
-            a.sum_sq = a.sum_sq.add(b.sum_sq);
+            a.sum = a.sum + b.sum;
+            a.sum_sq = a.sum_sq + b.sum_sq;
         };
         for (a, b) in self.waveform.iter_mut().zip(&o.waveform) {
             add(a, b);
@@ -184,14 +185,14 @@ impl RunSums {
         for (a, b) in self.waveform_total.iter_mut().zip(&o.waveform_total) {
             add(a, b);
         }
-        for k in 0..4 {
-            add(&mut self.received[k], &o.received[k]);
-            for order in 0..ORDER_CLASSES {
-                add(&mut self.received_by_order[order][k], &o.received_by_order[order][k]);
-            }
+        for (a, b) in self.received.iter_mut().zip(&o.received) {
+            add(a, b);
+        }
+        for (a, b) in self.received_by_order.iter_mut().flatten().zip(o.received_by_order.iter().flatten()) {
+            add(a, b);
         }
         for (a, b) in self.budget.iter_mut().zip(&o.budget) {
-            *a = a.add(*b);
+            *a = *a + *b;
         }
         self.scatterings += o.scatterings;
         self.reflections += o.reflections;
