@@ -50,6 +50,10 @@ enum Command {
     /// Merge the partial results of `render --shard K/N` (every shard of one
     /// run) into the outputs of `render`, bit-identical to one process.
     Merge(cli::shard::MergeArgs),
+    /// A library of scenes (a parameter sweep of a base scene) rendered as
+    /// shards and merged into the scene cache `serve --library` loads:
+    /// `library plan`, `library render --shard K/N`, `library merge`.
+    Library(cli::library::LibraryArgs),
     /// Print the GenICam XML of the GigE Vision device, generated from
     /// protocols/features.toml (what hosts read at the first URL register).
     #[command(hide = true)]
@@ -238,6 +242,7 @@ fn main() -> ExitCode {
         Command::Serve(args) => return cli::serve::run_serve(args),
         Command::BenchLink(args) => return cli::serve::run_bench_link(args),
         Command::Merge(args) => return cli::shard::run_merge(args),
+        Command::Library(args) => return cli::library::run(args),
         Command::GenicamXml => return print_genicam_xml(),
     };
     match result {
@@ -279,7 +284,7 @@ pub(crate) fn parse_photons(s: &str) -> Result<u64, String> {
     parse_count(s, MAX_PHOTONS)
 }
 
-fn parse_threads(s: &str) -> Result<usize, String> {
+pub(crate) fn parse_threads(s: &str) -> Result<usize, String> {
     let t = parse_count(s, MAX_THREADS)?;
     usize::try_from(t).map_err(|_| format!("`{s}` is too large"))
 }

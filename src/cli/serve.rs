@@ -26,6 +26,12 @@ pub struct ServeArgs {
     #[arg(long = "also", value_name = "FILE")]
     also: Vec<PathBuf>,
 
+    /// Serve the scenes of a library made by `undique library` (in its
+    /// order; UndSceneSelector 0 is the first), with its photon count and
+    /// seed, from its cache (LIB/cache unless --cache-dir).
+    #[arg(long, value_name = "LIB", conflicts_with_all = ["scene", "also", "photons", "seed"])]
+    library: Option<PathBuf>,
+
     /// A link, repeatable: `pty`, `loopback` (a built-in demo client),
     /// `can:IFACE[,fd][,ext][,base=0x100]`, `slcan:PORT@BAUD`, `slcan-device`,
     /// `isotp:IFACE`, `serial:PORT@BAUD[,8N1][,rtscts]`, `pty@BAUD`, `usb-gadget`, `usb-acm`, `gige[:IP[:PORT]]` (GigE Vision, 127.0.0.1:3956 by default), each with optional
@@ -161,7 +167,26 @@ fn build_source(scene: &Scene, photons: u64, seed: u64, cache: Option<&PathBuf>,
         }
     };
     let result = match cache {
-        Some(dir) => undique::sensor::load_or_render(scene, photons, seed, dir, Some(&progress)).map_err(|e| e.to_string()),
+        Some(dir) => {
+            // A cache hit says so instead of showing a render that did not happen.
+            let path = undique::sensor::cache::cache_path(scene, photons, seed, dir);
+            let (result, outcome) = match undique::sensor::cache::read_file(&path, &scene.hash, photons, seed) {
+                Ok(r) => (Ok(r), undique::sensor::CacheOutcome::Hit),
+                Err(_) => match undique::sensor::load_or_render_report(scene, photons, seed, dir, Some(&progress)) {
+                    Ok((r, o)) => (Ok(r), o),
+                    Err(e) => (Err(e.to_string()), undique::sensor::CacheOutcome::Rendered { write_error: None }),
+                },
+            };
+            match &outcome {
+                undique::sensor::CacheOutcome::Hit => eprint!("loaded {} from the cache ({})", scene.name, path.display()),
+                undique::sensor::CacheOutcome::Rendered { write_error: Some(e) }
+                | undique::sensor::CacheOutcome::Replaced { write_error: Some(e), .. } => {
+                    eprint!("\nwarning: cannot write the scene cache in {}: {e}", dir.display())
+                }
+                _ => {}
+            }
+            result
+        }
         None => {
             let mode = undique::engine::Mode::SemiAnalytic(undique::engine::ApertureSampling::Auto);
             let opts = undique::engine::RenderOptions { photons, seed, threads: None };
@@ -295,13 +320,31 @@ fn serve(args: ServeArgs) -> Result<(), ExitCode> {
         rig_cfg.heartbeat = Duration::from_millis(ms);
     }
     let mut sources: Vec<Box<dyn FrameSource>> = Vec::new();
-    let mut paths = vec![args.scene.clone()];
+    let (mut paths, mut photons, mut seed, mut cache_dir) = (vec![args.scene.clone()], args.photons, args.seed, args.cache_dir.clone());
     paths.extend(args.also.iter().cloned().map(Some));
+    let mut hashes = Vec::new();
+    if let Some(lib) = &args.library {
+        let m = super::library::read_manifest(lib).map_err(|e| {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        })?;
+        paths = m.scenes.iter().map(|s| Some(lib.join(&s.file))).collect();
+        hashes = m.scenes.iter().map(|s| s.hash.clone()).collect();
+        (photons, seed) = (m.photons, m.seed);
+        cache_dir = Some(cache_dir.unwrap_or_else(|| lib.join("cache")));
+        eprintln!("library {}: {} scenes of {photons} photons, seed {seed}", m.name, m.scenes.len());
+    }
     // Every scene is checked before any is rendered: a bad `--also` must
     // not wait for the renders of the scenes before it.
     let scenes = paths.iter().map(load_scene).collect::<Result<Vec<_>, _>>()?;
+    for (scene, hash) in scenes.iter().zip(&hashes) {
+        if &scene.hash != hash {
+            eprintln!("error: scene `{}` changed since its library was planned (hash {} against {hash})", scene.name, scene.hash);
+            return Err(ExitCode::from(2));
+        }
+    }
     for scene in &scenes {
-        let mut source = build_source(scene, args.photons, args.seed, args.cache_dir.as_ref(), detector.clone())?;
+        let mut source = build_source(scene, photons, seed, cache_dir.as_ref(), detector.clone())?;
         if !args.ideal {
             set_power_up_gain(&mut source, args.intensifier_gain)?;
         }

@@ -29,7 +29,8 @@ use std::io::{self, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: &[u8; 8] = b"UNDQCUBE";
-pub const FORMAT_VERSION: u32 = 3;
+/// 4: the engine's sums became exact fixed point (the last bits of results changed).
+pub const FORMAT_VERSION: u32 = 4;
 static CRC: crc::Crc<u64> = crc::Crc::<u64>::new(&crc::CRC_64_XZ);
 
 #[derive(Debug, thiserror::Error)]
