@@ -83,8 +83,9 @@ fn mpi_ranks_give_the_one_process_render_byte_for_byte() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let limit = Duration::from_secs(300);
-    // Semi-analytic (the default) on 2 ranks, direct on 3 (5 chunks: uneven shares).
-    for (ranks, mode) in [(2, "semi-analytic"), (3, "direct")] {
+    // Semi-analytic (the default) on 2 ranks, direct on 3 (5 chunks: uneven shares), and 5 ranks
+    // (a reduction tree that is not a power of two).
+    for (ranks, mode) in [(2, "semi-analytic"), (3, "direct"), (5, "semi-analytic")] {
         let one = format!("one-{mode}");
         let many = format!("mpi{ranks}-{mode}");
         let args = ["render", "-n", "20000", "-t", "1", "--seed", "3", "--mode", mode];

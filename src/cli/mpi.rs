@@ -1,10 +1,10 @@
 //! `undique render --mpi`: one render shared by the ranks of an MPI job.
 //!
 //! Rank r runs every R-th chunk from chunk r (costly and cheap parts of a
-//! run spread alike), sends its integer sums to rank 0, which checks that
-//! every rank rendered the same run, adds them up (exactly, so in any
-//! order: the result is bit-identical to one process) and writes the
-//! outputs. Only rank 0 shows progress. A rank that fails aborts the whole
+//! run spread alike); the ranks' integer sums are added up along a
+//! binomial tree (⌈log₂ R⌉ steps; each receiver checks that the sender
+//! rendered the same run), exactly, so in any order: the result is
+//! bit-identical to one process. Rank 0 writes the outputs. Only rank 0 shows progress. A rank that fails aborts the whole
 //! job with its reason (MPI_Abort), and a panic does the same through a
 //! panic hook, so that no rank waits forever for a dead one.
 //!
@@ -121,52 +121,61 @@ mod with_mpi {
                 fail(&world, "injected failure (UNDIQUE_MPI_FAULT_RANK)");
             }
         }
-        let header = header_for(source, opts, mode, Shard { index: rank, count: size }, set, &sums, threads, t0.elapsed().as_secs_f64());
-        if rank != 0 {
-            let root = world.process_at_rank(0);
-            send_bytes(&root, &serde_json::to_vec(&header).expect("header serializes"));
-            let mut body = Vec::new();
-            encode_sums(&sums, &mut body);
-            send_bytes(&root, &body);
-            drop(universe);
-            return Ok(());
-        }
+        // Binomial-tree reduction: at step 2^k, ranks with bit k set send
+        // their subtree's sums to rank − 2^k and are done; rank 0 ends with
+        // everything after ⌈log₂ R⌉ steps (the sums are exact, so the
+        // order of the additions does not matter).
         let mut total_sums = sums;
         let mut most_threads = threads;
-        for r in 1..size {
-            let from = world.process_at_rank(r as i32);
-            let theirs: PartialHeader = match serde_json::from_slice(&receive_bytes(&from)) {
-                Ok(h) => h,
-                Err(e) => fail(&world, &format!("rank {r} sent an unreadable header: {e}")),
-            };
-            let same = theirs.scene_hash == header.scene_hash
-                && theirs.seed == header.seed
-                && theirs.photons == header.photons
-                && theirs.mode == header.mode
-                && theirs.version == header.version;
-            if !same {
-                fail(
-                    &world,
-                    &format!(
-                        "rank {r} rendered another run (scene {} seed {} photons {} mode {} version {}; rank 0: scene {} seed {} photons {} mode {} version {})",
-                        theirs.scene_hash, theirs.seed, theirs.photons, theirs.mode, theirs.version,
-                        header.scene_hash, header.seed, header.photons, header.mode, header.version
-                    ),
-                );
+        let mut step = 1u64;
+        while step < size {
+            if rank % (2 * step) == step {
+                let header = header_for(source, opts, mode, Shard { index: rank, count: size }, set, &total_sums, most_threads, t0.elapsed().as_secs_f64());
+                let parent = world.process_at_rank((rank - step) as i32);
+                send_bytes(&parent, &serde_json::to_vec(&header).expect("header serializes"));
+                let mut body = Vec::new();
+                encode_sums(&total_sums, &mut body);
+                send_bytes(&parent, &body);
+                drop(universe);
+                return Ok(());
             }
-            let mut part = RunSums::new(theirs.bins, theirs.pixels, f64::from_bits(theirs.photon_weight_bits));
-            if let Err(e) = decode_sums(&mut part, &receive_bytes(&from)) {
-                fail(&world, &format!("rank {r} sent unreadable sums: {e}"));
+            let child = rank + step;
+            if child < size {
+                let from = world.process_at_rank(child as i32);
+                let theirs: PartialHeader = match serde_json::from_slice(&receive_bytes(&from)) {
+                    Ok(h) => h,
+                    Err(e) => fail(&world, &format!("rank {child} sent an unreadable header: {e}")),
+                };
+                let same = theirs.scene_hash == scene.hash
+                    && theirs.seed == opts.seed
+                    && theirs.photons == total
+                    && theirs.mode == mode.name()
+                    && theirs.version == env!("CARGO_PKG_VERSION");
+                if !same {
+                    fail(
+                        &world,
+                        &format!(
+                            "rank {child} rendered another run (scene {} seed {} photons {} mode {} version {}; rank {rank}: scene {} seed {} photons {total} mode {} version {})",
+                            theirs.scene_hash, theirs.seed, theirs.photons, theirs.mode, theirs.version,
+                            scene.hash, opts.seed, mode.name(), env!("CARGO_PKG_VERSION")
+                        ),
+                    );
+                }
+                let mut part = RunSums::new(theirs.bins, theirs.pixels, f64::from_bits(theirs.photon_weight_bits));
+                if let Err(e) = decode_sums(&mut part, &receive_bytes(&from)) {
+                    fail(&world, &format!("rank {child} sent unreadable sums: {e}"));
+                }
+                part.scatterings = theirs.scatterings;
+                part.reflections = theirs.reflections;
+                part.vr = theirs.variance_reduction;
+                part.chunks = theirs.chunks_done;
+                part.photons = theirs.photons_done;
+                if let Err(e) = total_sums.merge(&part) {
+                    fail(&world, &format!("rank {child}: {e}"));
+                }
+                most_threads = most_threads.max(theirs.threads);
             }
-            part.scatterings = theirs.scatterings;
-            part.reflections = theirs.reflections;
-            part.vr = theirs.variance_reduction;
-            part.chunks = theirs.chunks_done;
-            part.photons = theirs.photons_done;
-            if let Err(e) = total_sums.merge(&part) {
-                fail(&world, &format!("rank {r}: {e}"));
-            }
-            most_threads = most_threads.max(theirs.threads);
+            step *= 2;
         }
         if total_sums.photons != total {
             fail(&world, &format!("the ranks rendered {} photons of {total}", total_sums.photons));
