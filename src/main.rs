@@ -100,6 +100,21 @@ struct BenchArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
 
+    /// Measure strong scaling (the semi-analytic render of SCENE, or of the
+    /// embedded default scene, at 1 … all threads, `--photons` photons) and
+    /// the cost of adding up parts of a run, and print the model of a run
+    /// over 1 to 1024 MPI ranks (docs/scale-out.md).
+    #[arg(long, conflicts_with_all = ["sensor", "fom"])]
+    scaling: bool,
+
+    /// With `--scaling`: bandwidth of the links between ranks, Gbit/s.
+    #[arg(long, default_value_t = 10.0, value_parser = positive_f64)]
+    link_gbit: f64,
+
+    /// With `--scaling`: also draw the figure into this SVG file.
+    #[arg(long, value_name = "FILE")]
+    svg: Option<PathBuf>,
+
     /// With `--fom`: also repeat the semi-analytic run with this many seeds
     /// and measure the per-pixel error from the spread of the images (it
     /// catches rare large scores that one run's own error estimate misses).
@@ -369,6 +384,24 @@ fn run_bench(args: BenchArgs) -> Result<(), CliError> {
             cli::fom::FomError::Scene(e) => CliError::Scene(e),
             cli::fom::FomError::Engine(e) => CliError::Engine(e),
         });
+    }
+    if args.scaling {
+        let scene = match &args.scene {
+            Some(path) => scene::load_scene_file(path)?,
+            None => scene::default_scene(),
+        };
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let m = cli::scaling::measure(&scene, args.photons, cores)?;
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&cli::scaling::report(&m, &scene, args.link_gbit)).expect("json"));
+        } else {
+            cli::scaling::print(&m, args.link_gbit);
+        }
+        if let Some(svg) = &args.svg {
+            cli::scaling::draw(&m, args.link_gbit, svg).map_err(|e| CliError::Unsupported(format!("cannot draw {}: {e}", svg.display())))?;
+            eprintln!("figure: {}", svg.display());
+        }
+        return Ok(());
     }
     let scene = match &args.scene {
         Some(path) => scene::load_scene_file(path)?,

@@ -17,5 +17,6 @@ pub mod multiscatter;
 pub mod optics;
 pub mod progress;
 pub mod run_size;
+pub mod scaling;
 pub mod serve;
 pub mod shard;
