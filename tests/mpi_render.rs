@@ -102,15 +102,18 @@ fn a_failing_rank_ends_the_job_with_its_reason() {
     if !mpi_available() {
         return;
     }
-    let dir = tempfile::tempdir().unwrap();
-    let mut cmd = mpirun(3, &["render", "--mpi", "-n", "20000", "-t", "1", "-o", "never"]);
-    // OpenMPI hands the launcher's environment on to ranks on this machine.
-    cmd.env("UNDIQUE_MPI_FAULT_RANK", "2");
-    let t0 = Instant::now();
-    let out = run(dir.path(), &mut cmd, Duration::from_secs(120));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "the job must fail: {stderr}");
-    assert!(stderr.contains("MPI rank 2 of 3: injected failure"), "{stderr}");
-    assert!(!dir.path().join("never").exists(), "rank 0 wrote outputs of an incomplete run");
-    eprintln!("a failing rank ended the job in {:.1} s, {}", t0.elapsed().as_secs_f64(), out.status);
+    // An error on a rank, a panic and a crash (SIGABRT): each ends the job, none hangs.
+    for (fault, expect) in [("2", "MPI rank 2 of 3: injected failure"), ("1:panic", "injected panic"), ("2:crash", "")] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cmd = mpirun(3, &["render", "--mpi", "-n", "20000", "-t", "1", "-o", "never"]);
+        // OpenMPI hands the launcher's environment on to ranks on this machine.
+        cmd.env("UNDIQUE_MPI_FAULT_RANK", fault);
+        let t0 = Instant::now();
+        let out = run(dir.path(), &mut cmd, Duration::from_secs(120));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{fault}: the job must fail: {stderr}");
+        assert!(stderr.contains(expect), "{fault}: expected `{expect}` in {stderr}");
+        assert!(!dir.path().join("never").exists(), "{fault}: rank 0 wrote outputs of an incomplete run");
+        eprintln!("fault {fault}: the job ended in {:.1} s, {}", t0.elapsed().as_secs_f64(), out.status);
+    }
 }

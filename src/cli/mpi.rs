@@ -115,10 +115,16 @@ mod with_mpi {
             Ok(x) => x,
             Err(e) => fail(&world, &format!("render failed: {e}")),
         };
-        if let Some(r) = std::env::var("UNDIQUE_MPI_FAULT_RANK").ok().and_then(|v| v.parse::<u64>().ok()) {
-            // Fault injection for the test of a failing rank (tests/mpi.sh).
-            if r == rank {
-                fail(&world, "injected failure (UNDIQUE_MPI_FAULT_RANK)");
+        // Fault injection for the tests of a failing rank (tests/mpi_render.rs):
+        // `R` fails with an error, `R:panic` panics, `R:crash` aborts the process.
+        if let Ok(fault) = std::env::var("UNDIQUE_MPI_FAULT_RANK") {
+            let (r, how) = fault.split_once(':').unwrap_or((fault.as_str(), "error"));
+            if r.trim().parse::<u64>().ok() == Some(rank) {
+                match how {
+                    "panic" => panic!("injected panic (UNDIQUE_MPI_FAULT_RANK)"),
+                    "crash" => std::process::abort(),
+                    _ => fail(&world, "injected failure (UNDIQUE_MPI_FAULT_RANK)"),
+                }
             }
         }
         // Binomial-tree reduction: at step 2^k, ranks with bit k set send

@@ -44,33 +44,64 @@ log "$(slurmctld -V), $(munged --version 2>&1 | head -1)"
 # ---------------------------------------------------------------- private cluster in a temp dir
 # munged wants every directory above its socket to be searchable by all (0755, not mktemp's 0700)
 T=$(mktemp -d /tmp/undique-slurm.XXXXXX); chmod 755 "$T"
-W=$T/work; mkdir -p "$W" "$T/state" "$T/spool"; chmod 777 "$W"
+W=$T/work; mkdir -p "$W" "$T/state" "$T/spool"
 export SLURM_CONF=$T/slurm.conf
 PIDS=()
 
 show_logs() {
-  for f in "$T"/munged.log "$T"/slurmctld.log "$T"/slurmd.log "$T"/*.out; do
+  local f
+  for f in "$T"/munged.log "$T"/slurmctld.log "$T"/slurmd.log; do
     [ -s "$f" ] && { echo "---- $f (last 40 lines)"; tail -n 40 "$f"; }
+  done
+  # what a daemon said before its log file was open (the same lines again after that)
+  for f in slurmctld slurmd; do
+    [ -s "$T/$f.log" ] || [ ! -s "$T/$f.out" ] || { echo "---- $T/$f.out"; tail -n 40 "$T/$f.out"; }
   done
   for f in $(find "$W" -path '*/logs/*.out' 2>/dev/null); do echo "---- $f"; tail -n 20 "$f"; done
 }
+# our_procs: pids of what is left of this cluster (slurmstepd, job processes): every process
+# started with SLURM_CONF=$SLURM_CONF in its environment (the daemons, the jobs), less this script
+our_procs() {
+  $SUDO env -u SLURM_CONF python3 - "SLURM_CONF=$SLURM_CONF" "$$" <<'EOF'
+import os, sys
+want, me = sys.argv[1].encode(), {sys.argv[2], str(os.getpid()), str(os.getppid())}
+for p in filter(str.isdigit, os.listdir("/proc")):
+    try:
+        if p not in me and want in open(f"/proc/{p}/environ", "rb").read().split(b"\0"):
+            print(p)
+    except OSError:
+        pass
+EOF
+}
+# stop_pids PID...: TERM, up to 10 s for them to end, then KILL
+stop_pids() {
+  [ $# -gt 0 ] || return 0
+  local pid alive
+  for pid in "$@"; do $SUDO kill -TERM "$pid" 2>/dev/null; done
+  for _ in $(seq 50); do
+    alive=; for pid in "$@"; do $SUDO kill -0 "$pid" 2>/dev/null && alive=1; done
+    [ -z "$alive" ] && return 0; sleep 0.2
+  done
+  for pid in "$@"; do $SUDO kill -KILL "$pid" 2>/dev/null; done
+}
 cleanup() {
-  local rc=$?
+  local rc=$? ids
   trap - EXIT INT TERM
   [ "$FAILED" -gt 0 ] && show_logs
-  if [ -S "$T/munge.socket" ] && [ -f "$SLURM_CONF" ]; then
-    # leave no job behind (a job still running holds a slurmstepd)
-    ids=$(squeue -h -o %A 2>/dev/null) && [ -n "$ids" ] && scancel $ids 2>/dev/null
+  if [ -S "$T/munge.socket" ] && [ -f "$SLURM_CONF" ] && [ ${#PIDS[@]} -gt 0 ]; then
+    # leave no job behind: cancel, and give the jobs up to 10 s to end
+    ids=$(squeue -h -o %A 2>/dev/null)
+    if [ -n "$ids" ]; then
+      scancel $ids 2>/dev/null
+      for _ in $(seq 20); do [ -z "$(squeue -h -o %A 2>/dev/null)" ] && break; sleep 0.5; done
+    fi
   fi
-  # slurmd, slurmctld, then munged: TERM, up to 10 s, then KILL
-  for pid in "${PIDS[@]}"; do $SUDO kill -TERM "$pid" 2>/dev/null; done
-  for _ in $(seq 50); do
-    alive=; for pid in "${PIDS[@]}"; do $SUDO kill -0 "$pid" 2>/dev/null && alive=1; done
-    [ -z "$alive" ] && break; sleep 0.2
-  done
-  for pid in "${PIDS[@]}"; do $SUDO kill -0 "$pid" 2>/dev/null && $SUDO kill -KILL "$pid" 2>/dev/null; done
-  [ -f "$T/munged.pid" ] && $SUDO kill "$(cat "$T/munged.pid")" 2>/dev/null
-  if [ "${UNDIQUE_SLURM_KEEP:-}" = 1 ]; then log "kept $T"; else $SUDO rm -rf "$T"; fi
+  stop_pids "${PIDS[@]}"            # slurmd, slurmctld
+  stop_pids $(our_procs)            # a slurmstepd or job process that outlived them
+  [ -f "$T/munged.pid" ] && stop_pids "$(cat "$T/munged.pid")"
+  if [ "${UNDIQUE_SLURM_KEEP:-}" = 1 ]; then log "kept $T"
+  else $SUDO rm -rf "$T" 2>/dev/null || { sleep 1; $SUDO rm -rf "$T"; }
+  fi
   echo "slurm tests took $(( $(date +%s) - t0 )) s"
   echo "slurm: $PASSED passed, $FAILED failed"
   [ "$FAILED" = 0 ] && [ "$rc" = 0 ] && exit 0
@@ -154,7 +185,7 @@ log "Slurm up in $(( $(date +%s) - t0 )) s: node $HOST idle ($NODE_HW), ports $C
 TERMINAL='COMPLETED|FAILED|CANCELLED|TIMEOUT|NODE_FAIL|OUT_OF_MEMORY|PREEMPTED|BOOT_FAIL|DEADLINE|SPECIAL_EXIT'
 # job_states ID: the states of a job (one per array task), space-separated
 job_states() {
-  scontrol -o show job "$1" 2>/dev/null | grep -oE 'JobState=[A-Z_]+' | cut -d= -f2 | tr '\n' ' '
+  scontrol -o show job "$1" 2>/dev/null | grep -oE 'JobState=[A-Z_]+' | cut -d= -f2 | paste -sd' '
 }
 # wait_job ID SECONDS: waits until every task of job ID ended; prints the states
 wait_job() {
