@@ -341,12 +341,12 @@ pub(crate) fn sanitize_name(name: &str) -> String {
 }
 
 fn run_render(args: RenderArgs) -> Result<(), CliError> {
-    let source = cli::shard::load_scene_source(args.scene.as_deref(), args.mpi && !cli::mpi::launched_as_rank_0())?;
-    let scene = &source.scene;
     let opts = RenderOptions { photons: args.photons, seed: args.seed, threads: args.threads };
     if args.mpi {
-        return cli::mpi::render_mpi(&source, &opts, args.mode, args.out.as_deref());
+        return cli::mpi::render_mpi(args.scene.as_deref(), &opts, args.mode, args.out.as_deref());
     }
+    let source = cli::shard::load_scene_source(args.scene.as_deref(), false)?;
+    let scene = &source.scene;
     // A shard is judged by its own share of the photons.
     let share = match args.shard {
         Some(s) => engine::runner::ChunkSet::shard(opts.photons, s.index, s.count).photons(opts.photons),

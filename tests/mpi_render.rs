@@ -83,17 +83,17 @@ fn mpi_ranks_give_the_one_process_render_byte_for_byte() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let limit = Duration::from_secs(300);
-    // Semi-analytic (the default) on 2 ranks, direct on 3 (5 chunks: uneven shares), and 5 ranks
-    // (a reduction tree that is not a power of two).
-    for (ranks, mode) in [(2, "semi-analytic"), (3, "direct"), (5, "semi-analytic")] {
-        let one = format!("one-{mode}");
-        let many = format!("mpi{ranks}-{mode}");
-        let args = ["render", "-n", "20000", "-t", "1", "--seed", "3", "--mode", mode];
+    // Semi-analytic (the default) on 2 ranks, direct on 3 (5 chunks: uneven shares), 5 ranks
+    // (a reduction tree that is not a power of two), and 3 ranks for 2 chunks (one rank has none).
+    for (ranks, mode, photons) in [(2, "semi-analytic", "20000"), (3, "direct", "20000"), (5, "semi-analytic", "20000"), (3, "direct", "5000")] {
+        let one = format!("one-{mode}-{photons}");
+        let many = format!("mpi{ranks}-{mode}-{photons}");
+        let args = ["render", "-n", photons, "-t", "1", "--seed", "3", "--mode", mode];
         ok(run(d, undique(&args).args(["-o", &one]), limit), "one process");
         let stdout = ok(run(d, mpirun(ranks, &args).args(["--mpi", "-o", &many]), limit), "mpirun");
         assert!(stdout.contains(&format!("mpi:         {ranks} ranks")), "{stdout}");
         assert_same_outputs(&d.join(&one), &d.join(&many), &format!("{ranks} ranks, {mode}"));
-        eprintln!("MPI {ranks} ranks, {mode}: byte for byte the one-process render");
+        eprintln!("MPI {ranks} ranks, {mode}, {photons} photons: byte for byte the one-process render");
     }
 }
 
@@ -116,4 +116,9 @@ fn a_failing_rank_ends_the_job_with_its_reason() {
         assert!(!dir.path().join("never").exists(), "{fault}: rank 0 wrote outputs of an incomplete run");
         eprintln!("fault {fault}: the job ended in {:.1} s, {}", t0.elapsed().as_secs_f64(), out.status);
     }
+    // A scene no rank can read: every rank joins the job first, then ends it with the reason.
+    let dir = tempfile::tempdir().unwrap();
+    let out = run(dir.path(), &mut mpirun(2, &["render", "no-such-scene.toml", "--mpi", "-n", "1000"]), Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("no-such-scene.toml"), "{stderr}");
 }

@@ -105,17 +105,15 @@ fn a_scene_file_is_found_again_by_the_merge_and_thread_counts_do_not_matter() {
 fn parts_that_do_not_belong_together_are_refused_with_the_reason() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let shard = |k: &str, extra: &[&str], out: &str| {
-        let mut a = vec!["render", "-t", "1", "--mode", "direct", "--shard", k, "-o", out];
-        a.extend_from_slice(if extra.contains(&"-n") { extra } else { &["-n", "8192"] });
-        a.extend(extra.iter().filter(|_| !extra.contains(&"-n")));
-        ok(d, &a);
+    // Shard K of a direct run of `photons` photons with `seed`, into `out`.
+    let shard = |k: &str, photons: &str, seed: &str, out: &str| {
+        ok(d, &["render", "-t", "1", "--mode", "direct", "-n", photons, "--seed", seed, "--shard", k, "-o", out]);
     };
-    shard("0/3", &[], "p");
-    shard("1/3", &[], "p");
-    shard("2/3", &["--seed", "2"], "other-seed");
-    shard("2/3", &["-n", "9000"], "other-count");
-    shard("2/4", &[], "other-split");
+    shard("0/3", "8192", "1", "p");
+    shard("1/3", "8192", "1", "p");
+    shard("2/3", "8192", "2", "other-seed");
+    shard("2/3", "9000", "1", "other-count");
+    shard("2/4", "8192", "1", "other-split");
     let p = |k: u64| format!("p/partial-{k:04}-of-0003.undqpart");
     let refused = |args: &[&str], expect: &str| {
         let (code, stdout, stderr) = undique(d, args);
@@ -138,7 +136,7 @@ fn parts_that_do_not_belong_together_are_refused_with_the_reason() {
     std::fs::remove_file(d.join("p").join("cut.undqpart")).unwrap();
     // A scene given with --scene must be the parts' scene.
     std::fs::write(d.join("other.toml"), "[range]\nbackground_m = 20.0\n[[source]]\nkind = \"beam\"\nwavelength_nm = 532.0\npulse_energy_j = 1e-3\n[camera]\naperture_diameter_m = 0.05\nfocal_length_mm = 50.0\npixels = 8\nfov_mrad = 100.0\n").unwrap();
-    shard("2/3", &[], "p");
+    shard("2/3", "8192", "1", "p");
     refused(&["merge", "p", "--scene", "other.toml", "-o", "m"], "the parts were rendered from scene");
     ok(d, &["merge", "p", "-o", "m"]);
     // Bad shard arguments are refused before any work.
@@ -156,4 +154,84 @@ fn mpi_without_the_feature_says_how_to_get_it() {
     let (code, _, stderr) = undique(dir.path(), &["render", "--mpi", "-n", "1000"]);
     assert_eq!(code, 2);
     assert!(stderr.contains("--features mpi") && stderr.contains("--shard"), "{stderr}");
+}
+
+/// The exact sums lose nothing a float sum keeps: deep in a thick cloud,
+/// where the local estimate scores down to 10⁻⁴⁰ photon weights, every cube
+/// cell equals the f64 sum of its detections to 10⁻¹² or to the cube's unit
+/// per detection (a cell holding only such faint scores may read 0), and
+/// that unit is at most 2 E × 2⁻¹¹⁸ (E the pulse energy, whatever the
+/// photon count): 4·10⁻³⁹ J here, 20 orders of magnitude below the energy
+/// of one photon.
+#[test]
+fn exact_sums_keep_what_a_float_sum_keeps() {
+    use undique::engine::estimator::Detection;
+    use undique::engine::runner::OutputSink;
+    use undique::engine::{render_with, ApertureSampling, Mode, RenderOptions};
+    struct Raw {
+        pixels: usize,
+        cube: Vec<f64>,
+        count: Vec<u32>,
+        faintest: f64,
+    }
+    impl OutputSink for Raw {
+        fn record(&mut self, d: &Detection) {
+            let i = (d.bin as usize * self.pixels + d.pixel as usize) * 4;
+            for k in 0..4 {
+                self.cube[i + k] += d.stokes_j[k];
+                self.count[i + k] += 1;
+            }
+            if d.stokes_j[0] > 0.0 {
+                self.faintest = self.faintest.min(d.stokes_j[0]);
+            }
+        }
+    }
+    // Optical depth 30 in front of a small aperture: transmissions down to e⁻³⁰ and far below.
+    let scene = undique::scene::parse_scene_str(
+        r#"
+        [range]
+        background_m = 40.0
+        [[source]]
+        kind = "beam"
+        wavelength_nm = 532.0
+        pulse_energy_j = 1e-3
+        divergence_mrad = 50.0
+        [camera]
+        aperture_diameter_m = 0.02
+        focal_length_mm = 50.0
+        pixels = 16
+        fov_mrad = 80.0
+        [[cloud]]
+        start_m = 5.0
+        end_m = 35.0
+        optical_depth = 30.0
+        phase = { kind = "henyey_greenstein", g = 0.9 }
+        [output]
+        time_bin_ns = 2.0
+        time_span_ns = 300.0
+        "#,
+        "thick.toml",
+    )
+    .unwrap();
+    let cells = scene.time_bins.bins * 16 * 16 * 4;
+    let mut raw = Raw { pixels: 256, cube: vec![0.0; cells], count: vec![0; cells], faintest: f64::INFINITY };
+    let opts = RenderOptions { photons: 3000, seed: 2, threads: Some(2) };
+    let r = render_with(&scene, &opts, Mode::SemiAnalytic(ApertureSampling::Auto), &mut [&mut raw], None).unwrap();
+    let photon_weight = 1e-3 / 3000.0;
+    assert!(raw.faintest < 1e-30 * photon_weight, "faintest detection {:e} photon weights", raw.faintest / photon_weight);
+    // 3000 photons: 2⁻⁽¹¹⁸⁻¹²⁾ photon weights.
+    let unit_j = photon_weight * 2f64.powi(-106);
+    assert!(unit_j < 1e-38);
+    let mut worst = 0.0f64;
+    for i in 0..cells {
+        let (exact, float) = (r.cube[i], raw.cube[i]);
+        let allowed = 1e-12 * float.abs() + raw.count[i] as f64 * unit_j;
+        assert!((exact - float).abs() <= allowed, "cell {i}: {exact:e} J against the float sum {float:e} J ({} detections)", raw.count[i]);
+        if float != 0.0 {
+            worst = worst.max(((exact - float) / float).abs());
+        }
+    }
+    let total: f64 = raw.cube.iter().step_by(4).sum();
+    assert!((r.received[0].sum / total - 1.0).abs() < 1e-12);
+    eprintln!("faintest detection {:e} photon weights; worst cell {worst:e} relative", raw.faintest / photon_weight);
 }

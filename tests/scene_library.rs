@@ -97,6 +97,12 @@ fn a_library_rendered_in_shards_is_what_one_process_renders() {
     assert_eq!(code, 0, "{stdout}\n{stderr}");
     assert_eq!(stderr.matches("from the cache").count(), 4, "{stderr}");
     assert!(stdout.contains("4 scene(s)"), "{stdout}");
+    // A scene missing from the cache is not quietly rendered at the library's photon count.
+    let first = undique::scene::load_scene_file(&d.join("lib/scenes/0000.toml")).unwrap();
+    std::fs::remove_file(cache::cache_path(&first, 9000, 4, &d.join("lib/cache"))).unwrap();
+    let (code, _, stderr) = undique(d, &["serve", "--library", "lib", "--link", "loopback"]);
+    assert_eq!(code, 2, "{stderr}");
+    assert!(stderr.contains("run `undique library merge` first"), "{stderr}");
 }
 
 #[test]
@@ -117,6 +123,7 @@ fn bad_sweeps_and_incomplete_libraries_are_refused_with_the_reason() {
     refused(&SWEEP.replace("photons = 9000", "photons = 0"), "photons");
     refused(&SWEEP.replace("seed = 4", "seed = 4\ncolour = 1"), "unknown field `colour`");
     refused(&SWEEP.replace("base.toml", "nowhere.toml"), "nowhere.toml");
+    refused(&SWEEP.replace("range.background_m", "cloud.0.optical_depth"), "swept twice");
 
     std::fs::write(d.join("sweep.toml"), SWEEP).unwrap();
     ok(d, &["library", "plan", "sweep.toml", "-o", "lib"]);

@@ -235,11 +235,17 @@ fn plan(sweep_path: &Path, out: &Path) -> Result<(), Failure> {
     // The base must be a valid scene on its own.
     let base_scene = undique::scene::load_scene_file(&base_path).map_err(|e| input(e.to_string()))?;
     let mut base: toml::Table = toml::from_str(&base_text).map_err(|e| input(format!("{}: {e}", base_path.display())))?;
-    let base_dir = std::fs::canonicalize(base_path.parent().unwrap_or(Path::new("."))).unwrap_or_default();
+    let base_parent = base_path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let base_dir = std::fs::canonicalize(base_parent).map_err(|e| io_error(base_parent, e))?;
     let mut base_value = toml::Value::Table(std::mem::take(&mut base));
     absolute_files(&mut base_value, &base_dir);
     let toml::Value::Table(base) = base_value else { unreachable!("a table stays a table") };
 
+    for (i, axis) in spec.sweep.iter().enumerate() {
+        if spec.sweep[..i].iter().any(|a| a.key == axis.key) {
+            return Err(input(format!("{}: `{}` is swept twice", sweep_path.display(), axis.key)));
+        }
+    }
     let count = spec.sweep.iter().try_fold(1usize, |n, a| n.checked_mul(a.values.len())).unwrap_or(usize::MAX);
     if spec.sweep.is_empty() || count == 0 {
         return Err(input(format!("{}: the sweep needs at least one [[sweep]] with values", sweep_path.display())));
@@ -305,6 +311,10 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, String> {
     if m.format != 1 {
         return Err(format!("{}: library format {}, this undique reads format 1", path.display(), m.format));
     }
+    crate::parse_photons(&m.photons.to_string()).map_err(|e| format!("{}: photons: {e}", path.display()))?;
+    if m.scenes.is_empty() || m.scenes.len() > MAX_SCENES {
+        return Err(format!("{}: {} scenes (1 to {MAX_SCENES})", path.display(), m.scenes.len()));
+    }
     Ok(m)
 }
 
@@ -349,14 +359,11 @@ fn merge(dir: &Path, cache_dir: Option<&Path>, outputs: bool) -> Result<(), Fail
         let source = load_entry(dir, &m, i)?;
         let scene = &source.scene;
         let parts_dir = parts_dir(dir, i);
-        let mut files: Vec<PathBuf> = std::fs::read_dir(&parts_dir)
-            .map_err(|e| input(format!("{}: {e} (has `library render` run?)", parts_dir.display())))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == partial::EXTENSION))
-            .collect();
-        files.sort();
+        let files = partial::partial_files_in(&parts_dir)
+            .map_err(|e| input(format!("{}: {e} (has `library render` run?)", parts_dir.display())))?;
         let merged = partial::merge_partials(&files).map_err(|e| input(format!("scene {i} ({}): {e}", scene.name)))?;
         let h = &merged.header;
+        h.check_fits(scene).map_err(|e| input(format!("scene {i} ({}): the parts do not fit the scene: {e}", scene.name)))?;
         if (h.scene_hash.as_str(), h.photons, h.seed, h.mode.as_str()) != (scene.hash.as_str(), m.photons, m.seed, MODE.name()) {
             return Err(input(format!(
                 "{}: the parts are of another run (scene {}, {} photons, seed {}, {}) than the library's",

@@ -12,22 +12,11 @@
 //! OpenMPI from Debian's packages in CI); the default build answers
 //! `--mpi` with how to get it.
 
-use super::shard::SceneSource;
 use std::path::Path;
 use undique::engine::{self, RenderOptions};
 
-/// Whether this process is rank 0 of its job, or was not started by an MPI
-/// launcher, read from the launcher's environment (before MPI is
-/// initialized: to say things once, not once per rank).
-pub fn launched_as_rank_0() -> bool {
-    ["OMPI_COMM_WORLD_RANK", "PMI_RANK", "PMIX_RANK", "SLURM_PROCID"]
-        .iter()
-        .find_map(|v| std::env::var(v).ok())
-        .is_none_or(|r| r.trim() == "0")
-}
-
 #[cfg(not(feature = "mpi"))]
-pub fn render_mpi(_: &SceneSource, _: &RenderOptions, _: engine::Mode, _: Option<&Path>) -> Result<(), crate::CliError> {
+pub fn render_mpi(_: Option<&Path>, _: &RenderOptions, _: engine::Mode, _: Option<&Path>) -> Result<(), crate::CliError> {
     Err(crate::CliError::Unsupported(
         "this undique was built without MPI: build it with `cargo build --release --features mpi` \
          (needs an MPI library and its compiler wrapper, e.g. Debian's openmpi-bin and libopenmpi-dev, and libclang-dev), \
@@ -42,12 +31,12 @@ pub use with_mpi::render_mpi;
 #[cfg(feature = "mpi")]
 mod with_mpi {
     use super::*;
-    use crate::cli::shard::{header_for, Shard};
+    use crate::cli::shard::{header_for, load_scene_source, Shard};
+    use mpi::Threading;
     use mpi::traits::*;
     use std::time::Instant;
     use undique::engine::runner::{render_part, ChunkSet};
-    use undique::engine::sums::RunSums;
-    use undique::output::partial::{decode_sums, encode_sums, PartialHeader};
+    use undique::output::partial::{encode_sums, PartialHeader};
 
     /// Largest piece of one message: MPI counts are 32-bit.
     const PIECE_BYTES: usize = 1 << 30;
@@ -78,14 +67,25 @@ mod with_mpi {
         world.abort(ABORT_CODE)
     }
 
+    /// Puts the default panic hook back (before MPI_Finalize: an abort after
+    /// it would be an error), on every way out.
+    struct HookGuard;
+
+    impl Drop for HookGuard {
+        fn drop(&mut self) {
+            let _ = std::panic::take_hook();
+        }
+    }
+
     pub fn render_mpi(
-        source: &SceneSource,
+        scene_file: Option<&Path>,
         opts: &RenderOptions,
         mode: engine::Mode,
         out: Option<&Path>,
     ) -> Result<(), crate::CliError> {
         let t0 = Instant::now();
-        let Some(universe) = mpi::initialize() else {
+        // Worker threads may panic, and the panic hook then aborts from them.
+        let Some((universe, _)) = mpi::initialize_with_threading(Threading::Multiple) else {
             return Err(crate::CliError::Unsupported("MPI was already initialized in this process".into()));
         };
         // A panic would unwind into MPI_Finalize and wait there for the
@@ -95,8 +95,15 @@ mod with_mpi {
             default_hook(info);
             mpi::topology::SimpleCommunicator::world().abort(ABORT_CODE);
         }));
+        let _restore_hook = HookGuard;
         let world = universe.world();
         let (rank, size) = (world.rank() as u64, world.size() as u64);
+        // Every rank reads the scene after joining the job, so that one that
+        // cannot ends the job instead of leaving the others waiting in MPI_Init.
+        let source = match load_scene_source(scene_file, rank != 0) {
+            Ok(s) => s,
+            Err(e) => fail(&world, &e.to_string()),
+        };
         let set = ChunkSet::strided(opts.photons, rank, size);
         let scene = &source.scene;
         let total = opts.photons;
@@ -131,17 +138,20 @@ mod with_mpi {
         // their subtree's sums to rank − 2^k and are done; rank 0 ends with
         // everything after ⌈log₂ R⌉ steps (the sums are exact, so the
         // order of the additions does not matter).
+        // What this rank rendered, to check the others' against.
+        let mine = header_for(&source, opts, mode, Shard { index: rank, count: size }, set, &sums, threads, 0.0);
         let mut total_sums = sums;
         let mut most_threads = threads;
         let mut step = 1u64;
         while step < size {
             if rank % (2 * step) == step {
-                let header = header_for(source, opts, mode, Shard { index: rank, count: size }, set, &total_sums, most_threads, t0.elapsed().as_secs_f64());
+                let header = header_for(&source, opts, mode, Shard { index: rank, count: size }, set, &total_sums, most_threads, t0.elapsed().as_secs_f64());
                 let parent = world.process_at_rank((rank - step) as i32);
                 send_bytes(&parent, &serde_json::to_vec(&header).expect("header serializes"));
                 let mut body = Vec::new();
                 encode_sums(&total_sums, &mut body);
                 send_bytes(&parent, &body);
+                let _ = std::panic::take_hook();
                 drop(universe);
                 return Ok(());
             }
@@ -152,30 +162,13 @@ mod with_mpi {
                     Ok(h) => h,
                     Err(e) => fail(&world, &format!("rank {child} sent an unreadable header: {e}")),
                 };
-                let same = theirs.scene_hash == scene.hash
-                    && theirs.seed == opts.seed
-                    && theirs.photons == total
-                    && theirs.mode == mode.name()
-                    && theirs.version == env!("CARGO_PKG_VERSION");
-                if !same {
-                    fail(
-                        &world,
-                        &format!(
-                            "rank {child} rendered another run (scene {} seed {} photons {} mode {} version {}; rank {rank}: scene {} seed {} photons {total} mode {} version {})",
-                            theirs.scene_hash, theirs.seed, theirs.photons, theirs.mode, theirs.version,
-                            scene.hash, opts.seed, mode.name(), env!("CARGO_PKG_VERSION")
-                        ),
-                    );
+                if let Err(e) = mine.check_same_run(&theirs) {
+                    fail(&world, &format!("rank {child} rendered another run: {e}"));
                 }
-                let mut part = RunSums::new(theirs.bins, theirs.pixels, f64::from_bits(theirs.photon_weight_bits));
-                if let Err(e) = decode_sums(&mut part, &receive_bytes(&from)) {
-                    fail(&world, &format!("rank {child} sent unreadable sums: {e}"));
-                }
-                part.scatterings = theirs.scatterings;
-                part.reflections = theirs.reflections;
-                part.vr = theirs.variance_reduction;
-                part.chunks = theirs.chunks_done;
-                part.photons = theirs.photons_done;
+                let part = match theirs.sums_from_body(&receive_bytes(&from)) {
+                    Ok(p) => p,
+                    Err(e) => fail(&world, &format!("rank {child} sent unreadable sums: {e}")),
+                };
                 if let Err(e) = total_sums.merge(&part) {
                     fail(&world, &format!("rank {child}: {e}"));
                 }
@@ -189,6 +182,7 @@ mod with_mpi {
         let result = total_sums.to_result(scene, mode.name(), opts.seed, most_threads, t0.elapsed().as_secs_f64());
         let out_dir = out.map(Path::to_path_buf).unwrap_or_else(|| Path::new("out").join(crate::sanitize_name(&scene.name)));
         let written = undique::output::write_outputs(&out_dir, scene, &result);
+        let _ = std::panic::take_hook();
         drop(universe);
         let written = written?;
         println!("mpi:         {size} ranks");

@@ -156,7 +156,14 @@ pub(crate) fn load_scene(path: &Option<PathBuf>) -> Result<Scene, ExitCode> {
 }
 
 /// Renders (or loads from the cache) and builds the sensor, with progress on stderr.
-fn build_source(scene: &Scene, photons: u64, seed: u64, cache: Option<&PathBuf>, detector: DetectorConfig) -> Result<SensorSource, ExitCode> {
+fn build_source(
+    scene: &Scene,
+    photons: u64,
+    seed: u64,
+    cache: Option<&PathBuf>,
+    from_library: bool,
+    detector: DetectorConfig,
+) -> Result<SensorSource, ExitCode> {
     let last = AtomicU64::new(0);
     let t0 = Instant::now();
     let progress = |done: u64, total: u64| {
@@ -172,6 +179,12 @@ fn build_source(scene: &Scene, photons: u64, seed: u64, cache: Option<&PathBuf>,
             let path = undique::sensor::cache::cache_path(scene, photons, seed, dir);
             let (result, outcome) = match undique::sensor::cache::read_file(&path, &scene.hash, photons, seed) {
                 Ok(r) => (Ok(r), undique::sensor::CacheOutcome::Hit),
+                // A library's scenes are rendered by `library render`; one missing
+                // here would otherwise be rendered now, at the library's photon count.
+                Err(e) if from_library => {
+                    eprintln!("error: {} is not in the library's cache ({}: {e}); run `undique library merge` first", scene.name, path.display());
+                    return Err(ExitCode::from(2));
+                }
                 Err(_) => match undique::sensor::load_or_render_report(scene, photons, seed, dir, Some(&progress)) {
                     Ok((r, o)) => (Ok(r), o),
                     Err(e) => (Err(e.to_string()), undique::sensor::CacheOutcome::Rendered { write_error: None }),
@@ -344,7 +357,7 @@ fn serve(args: ServeArgs) -> Result<(), ExitCode> {
         }
     }
     for scene in &scenes {
-        let mut source = build_source(scene, photons, seed, cache_dir.as_ref(), detector.clone())?;
+        let mut source = build_source(scene, photons, seed, cache_dir.as_ref(), args.library.is_some(), detector.clone())?;
         if !args.ideal {
             set_power_up_gain(&mut source, args.intensifier_gain)?;
         }
@@ -434,7 +447,7 @@ pub(crate) fn bench_source(args: &BenchLinkArgs) -> Result<Box<dyn FrameSource>,
         None => {
             let scene = load_scene(&args.scene)?;
             let det = DetectorConfig { noise: false, ..DetectorConfig::default() };
-            Box::new(build_source(&scene, args.photons, 1, args.cache_dir.as_ref(), det)?)
+            Box::new(build_source(&scene, args.photons, 1, args.cache_dir.as_ref(), false, det)?)
         }
     })
 }

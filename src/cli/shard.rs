@@ -21,8 +21,7 @@ pub struct Shard {
     pub count: u64,
 }
 
-/// Most shards of one run.
-pub const MAX_SHARDS: u64 = 1_000_000;
+use undique::output::partial::MAX_SHARDS;
 
 pub fn parse_shard(s: &str) -> Result<Shard, String> {
     let usage = || format!("`{s}` is not a shard: expected K/N with 0 ≤ K < N, like 0/4 (the first of four)");
@@ -84,6 +83,7 @@ pub fn header_for(
 ) -> PartialHeader {
     PartialHeader {
         version: env!("CARGO_PKG_VERSION").to_string(),
+        engine_revision: undique::engine::sums::ENGINE_REVISION,
         scene_name: source.scene.name.clone(),
         scene_hash: source.scene.hash.clone(),
         scene_file: source.file.clone(),
@@ -180,15 +180,10 @@ fn partial_files(args: &[PathBuf]) -> Result<Vec<PathBuf>, MergeError> {
     let mut files = Vec::new();
     for path in args {
         if path.is_dir() {
-            let mut found: Vec<PathBuf> = std::fs::read_dir(path)
-                .map_err(|e| MergeError::Input(format!("{}: {e}", path.display())))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|x| x == partial::EXTENSION) && p.is_file())
-                .collect();
+            let found = partial::partial_files_in(path).map_err(|e| MergeError::Input(format!("{}: {e}", path.display())))?;
             if found.is_empty() {
                 return Err(MergeError::Input(format!("{}: no .{} files in this directory", path.display(), partial::EXTENSION)));
             }
-            found.sort();
             files.extend(found);
         } else {
             files.push(path.clone());
@@ -235,6 +230,7 @@ fn merge(args: &MergeArgs) -> Result<(), MergeError> {
     let files = partial_files(&args.parts)?;
     let merged = partial::merge_partials(&files)?;
     let scene = scene_of(&merged.header, args.scene.as_deref())?;
+    merged.header.check_fits(&scene).map_err(|e| MergeError::Input(format!("the parts do not fit their scene: {e}")))?;
     let result = merged.sums.to_result(&scene, &merged.header.mode, merged.header.seed, merged.threads, merged.wall_s);
     let written = undique::output::write_outputs(&args.out, &scene, &result)?;
     println!("merged:      {} shards of {} photons", merged.header.shards, merged.header.photons);

@@ -9,17 +9,19 @@
 //! and integers add associatively (two's-complement wrapping included: only
 //! the final total must be in range). Two widths:
 //!
-//! * [`CubeSum`], an `i128` count of `2⁻⁷² ×` the photon weight, for the image
-//!   cube (one per cell, updated per detection): resolution 2·10⁻²² photon
-//!   weights, range ±3.6·10¹⁶ photon weights per cell;
-//! * [`WideSum`], a 256-bit count of `2⁻¹²⁸ ×` a reference value, for the
+//! * [`CubeSum`], an `i128` count of `2⁻ᶠ ×` the photon weight, for the image
+//!   cube (one per cell, updated per detection). F = 118 − ⌈log₂ N⌉ for N
+//!   photons leaves room for 256 times the energy of the whole run in one
+//!   cell: F = 98 at 10⁶ photons (resolution 3·10⁻³⁰ photon weights), 88 at
+//!   10⁹, 68 at 10¹⁵ (3·10⁻²¹);
+//! * [`WideSum`], a 384-bit count of `2⁻¹⁹² ×` a reference value, for the
 //!   tallies, their sums of squares and the energy budget (few cells, summed
-//!   once per chunk): the conversion of a double is exact from 1.3·10⁻²³
-//!   to 1.7·10³⁸ reference values and rounded to 2.9·10⁻³⁹ below, which
-//!   covers the squares of history scores.
+//!   once per chunk): a double converts exactly from 2⁻¹⁴⁰ (7·10⁻⁴³) to
+//!   2¹⁹⁰ reference values and is rounded to 2⁻¹⁹² (1.6·10⁻⁵⁸) below, which
+//!   covers the squares of any history score a run can resolve.
 
-/// Fractional bits of a [`CubeSum`].
-const CUBE_FRACTION_BITS: i32 = 72;
+/// Room, in bits, above the energy of the whole run in one cube cell.
+const CUBE_HEADROOM_BITS: i32 = 9;
 
 /// Converts energies (J) to and from the cube's fixed-point unit.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -31,10 +33,13 @@ pub struct CubeScale {
 }
 
 impl CubeScale {
-    /// The scale of a run whose photons each start with `photon_weight_j`.
-    pub fn new(photon_weight_j: f64) -> Self {
+    /// The scale of a run of `photons` photons that each start with
+    /// `photon_weight_j` (every part of a run has the same).
+    pub fn new(photon_weight_j: f64, photons: u64) -> Self {
         let w = if photon_weight_j.is_finite() && photon_weight_j > 0.0 { photon_weight_j } else { 1.0 };
-        let unit_j = w * pow2(-CUBE_FRACTION_BITS);
+        let photon_bits = 64 - photons.max(1).saturating_sub(1).leading_zeros() as i32;
+        let fraction_bits = 127 - CUBE_HEADROOM_BITS - photon_bits;
+        let unit_j = w * pow2(-fraction_bits);
         Self { per_j: 1.0 / unit_j, unit_j }
     }
 
@@ -42,8 +47,9 @@ impl CubeScale {
     #[inline]
     pub fn to_units(&self, x_j: f64) -> CubeSum {
         let x = x_j * self.per_j;
-        // The common case fits an i64, whose conversion is one instruction.
-        if x.abs() < 4.0e18 {
+        // Below 2⁵² adding a half is exact, and the i64 conversion is one
+        // instruction.
+        if x.abs() < 4_503_599_627_370_496.0 {
             (x + 0.5f64.copysign(x)) as i64 as i128
         } else {
             x.round() as i128
@@ -64,23 +70,29 @@ fn pow2(k: i32) -> f64 {
 /// A cube cell: a count of [`CubeScale`] units, added with `wrapping_add`.
 pub type CubeSum = i128;
 
-/// A 256-bit two's-complement fixed-point number with 128 fractional bits,
+/// 64-bit limbs of a [`WideSum`].
+const LIMBS: usize = 6;
+/// Fractional bits of a [`WideSum`].
+const FRACTION_BITS: i32 = 192;
+/// Bytes of a [`WideSum`] in a file or message.
+pub const WIDE_BYTES: usize = LIMBS * 8;
+
+/// A 384-bit two's-complement fixed-point number with 192 fractional bits,
 /// in units of a reference value chosen by the caller (the photon weight for
-/// energies, its square for sums of squares).
+/// energies, its square for sums of squares). Limbs are little-endian.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct WideSum {
-    /// Low 128 bits.
-    pub lo: u128,
-    /// High 128 bits (sign included).
-    pub hi: u128,
+    limbs: [u64; LIMBS],
 }
 
 impl WideSum {
-    pub const ZERO: WideSum = WideSum { lo: 0, hi: 0 };
+    pub const ZERO: WideSum = WideSum { limbs: [0; LIMBS] };
+    const MAX: WideSum = WideSum { limbs: [u64::MAX, u64::MAX, u64::MAX, u64::MAX, u64::MAX, u64::MAX >> 1] };
 
     /// `x / reference` as a fixed-point number: exact when the quotient is
-    /// between 2⁻⁷⁶ and 2¹²⁷ in magnitude (bits below 2⁻¹²⁸ are rounded off;
-    /// larger magnitudes and non-finite values saturate).
+    /// between 2⁻¹⁴⁰ and 2¹⁹⁰ in magnitude (bits below 2⁻¹⁹² are rounded
+    /// off, halves away from zero; larger magnitudes and non-finite values
+    /// saturate, NaN is zero).
     pub fn from_f64(x: f64, reference: f64) -> Self {
         let q = if reference != 0.0 { x / reference } else { x };
         if q == 0.0 || q.is_nan() {
@@ -89,38 +101,35 @@ impl WideSum {
         let bits = q.abs().to_bits();
         let exponent = ((bits >> 52) & 0x7ff) as i32;
         let fraction = bits & ((1u64 << 52) - 1);
-        // |q| = mantissa · 2^(power) with an integer mantissa of 53 bits.
+        // |q| = mantissa · 2^power with an integer mantissa of 53 bits.
         let (mantissa, power) =
             if exponent == 0 { (fraction, -1074) } else { (fraction | (1u64 << 52), exponent - 1075) };
-        // Position of the mantissa's lowest bit in the 256-bit number.
-        let shift = power + 128;
-        let magnitude = if q.is_infinite() || shift + 53 > 255 {
-            WideSum { lo: u128::MAX, hi: u128::MAX >> 1 }
+        // Position of the mantissa's lowest bit in the 384-bit number.
+        let shift = power + FRACTION_BITS;
+        let magnitude = if q.is_infinite() || shift + 53 > 383 {
+            Self::MAX
         } else if shift >= 0 {
-            WideSum::from_u64(mantissa).shl(shift as u32)
+            Self::shifted(mantissa, shift as u32)
         } else if shift > -64 {
-            // Round to nearest, halves away from zero.
             let s = (-shift) as u32;
-            WideSum::from_u64((mantissa >> s) + ((mantissa >> (s - 1)) & 1))
+            Self::shifted((mantissa >> s) + ((mantissa >> (s - 1)) & 1), 0)
         } else {
             Self::ZERO
         };
         if q < 0.0 { magnitude.neg() } else { magnitude }
     }
 
-    /// The value times `reference`, as the double nearest to it (the top
-    /// 64 significant bits rounded once).
+    /// The value times `reference`: the top 64 significant bits rounded to
+    /// a double (within one rounding of the nearest double).
     pub fn to_f64(self, reference: f64) -> f64 {
-        let negative = (self.hi >> 127) == 1;
+        let negative = (self.limbs[LIMBS - 1] >> 63) == 1;
         let m = if negative { self.neg() } else { self };
-        if m == Self::ZERO {
-            return 0.0;
-        }
-        let top = if m.hi != 0 { 255 - m.hi.leading_zeros() as i32 } else { 127 - m.lo.leading_zeros() as i32 };
-        // Keep the 64 bits from `top` down; what lies below is far beyond a double's precision.
-        let drop = (top - 63).max(0);
-        let head = m.shr(drop as u32).lo as u64;
-        let value = head as f64 * pow2(drop - 128) * reference;
+        let Some(top_limb) = (0..LIMBS).rev().find(|&i| m.limbs[i] != 0) else { return 0.0 };
+        let top = top_limb as i32 * 64 + 63 - m.limbs[top_limb].leading_zeros() as i32;
+        // The 64 bits from `top` down; what lies below is beyond a double's precision.
+        let low = (top - 63).max(0);
+        let head = m.bits_from(low as u32);
+        let value = head as f64 * pow2(low - FRACTION_BITS) * reference;
         if negative { -value } else { value }
     }
 
@@ -128,44 +137,48 @@ impl WideSum {
         *self = *self + WideSum::from_f64(x, reference);
     }
 
-    fn from_u64(x: u64) -> WideSum {
-        WideSum { lo: x as u128, hi: 0 }
+    /// `m · 2^shift` (`shift + 64 ≤ 384`).
+    fn shifted(m: u64, shift: u32) -> WideSum {
+        let mut w = Self::ZERO;
+        let (limb, bit) = ((shift / 64) as usize, shift % 64);
+        w.limbs[limb] = m << bit;
+        if bit > 0 && limb + 1 < LIMBS {
+            w.limbs[limb + 1] = m >> (64 - bit);
+        }
+        w
+    }
+
+    /// The 64 bits from bit `low` up (of a magnitude).
+    fn bits_from(&self, low: u32) -> u64 {
+        let (limb, bit) = ((low / 64) as usize, low % 64);
+        let lower = self.limbs[limb] >> bit;
+        let upper = if bit > 0 && limb + 1 < LIMBS { self.limbs[limb + 1] << (64 - bit) } else { 0 };
+        lower | upper
     }
 
     fn neg(self) -> WideSum {
-        WideSum { lo: !self.lo, hi: !self.hi } + WideSum::from_u64(1)
-    }
-
-    fn shl(self, s: u32) -> WideSum {
-        match s {
-            0 => self,
-            1..=127 => WideSum { lo: self.lo << s, hi: (self.hi << s) | (self.lo >> (128 - s)) },
-            128..=255 => WideSum { lo: 0, hi: self.lo << (s - 128) },
-            _ => Self::ZERO,
+        let mut inverted = self;
+        for l in inverted.limbs.iter_mut() {
+            *l = !*l;
         }
+        inverted + WideSum::shifted(1, 0)
     }
 
-    /// Logical shift right (used on magnitudes only).
-    fn shr(self, s: u32) -> WideSum {
-        match s {
-            0 => self,
-            1..=127 => WideSum { lo: (self.lo >> s) | (self.hi << (128 - s)), hi: self.hi >> s },
-            128..=255 => WideSum { lo: self.hi >> (s - 128), hi: 0 },
-            _ => Self::ZERO,
+    /// Little-endian bytes (the partial-result file format).
+    pub fn to_le_bytes(self) -> [u8; WIDE_BYTES] {
+        let mut b = [0u8; WIDE_BYTES];
+        for (chunk, l) in b.chunks_exact_mut(8).zip(self.limbs) {
+            chunk.copy_from_slice(&l.to_le_bytes());
         }
-    }
-
-    /// Little-endian bytes, low half first (the partial-result file format).
-    pub fn to_le_bytes(self) -> [u8; 32] {
-        let mut b = [0u8; 32];
-        b[..16].copy_from_slice(&self.lo.to_le_bytes());
-        b[16..].copy_from_slice(&self.hi.to_le_bytes());
         b
     }
 
-    pub fn from_le_bytes(b: [u8; 32]) -> WideSum {
-        let (lo, hi) = b.split_at(16);
-        WideSum { lo: u128::from_le_bytes(lo.try_into().expect("16 bytes")), hi: u128::from_le_bytes(hi.try_into().expect("16 bytes")) }
+    pub fn from_le_bytes(b: [u8; WIDE_BYTES]) -> WideSum {
+        let mut w = Self::ZERO;
+        for (l, chunk) in w.limbs.iter_mut().zip(b.chunks_exact(8)) {
+            *l = u64::from_le_bytes(chunk.try_into().expect("8 bytes"));
+        }
+        w
     }
 }
 
@@ -176,8 +189,15 @@ impl std::ops::Add for WideSum {
 
     #[inline]
     fn add(self, o: WideSum) -> WideSum {
-        let (lo, carry) = self.lo.overflowing_add(o.lo);
-        WideSum { lo, hi: self.hi.wrapping_add(o.hi).wrapping_add(carry as u128) }
+        let mut out = Self::ZERO;
+        let mut carry = false;
+        for i in 0..LIMBS {
+            let (a, c1) = self.limbs[i].overflowing_add(o.limbs[i]);
+            let (b, c2) = a.overflowing_add(carry as u64);
+            out.limbs[i] = b;
+            carry = c1 || c2;
+        }
+        out
     }
 }
 
@@ -221,14 +241,17 @@ mod tests {
 
     #[test]
     fn wide_conversion_is_exact_and_round_trips() {
-        for &x in &[1.0, -1.0, 0.1, -3.5e-20, 7.25e20, 2.0f64.powi(-76), 2.0f64.powi(-128), 1.5e38] {
+        for &x in &[1.0, -1.0, 0.1, -3.5e-20, 7.25e20, -3.5e-30, 1e-38, 2.0f64.powi(-140), 2.0f64.powi(-192), 1.5e57] {
             assert_eq!(WideSum::from_f64(x, 1.0).to_f64(1.0), x, "{x:e}");
         }
-        // Below 2⁻⁷⁶ the low bits go: within half a unit of 2⁻¹²⁸.
-        for &x in &[-3.5e-30, 1e-38, f64::MIN_POSITIVE] {
+        // Below 2⁻¹⁴⁰ the low bits go: within half a unit of 2⁻¹⁹².
+        for &x in &[-3.5e-50, 1e-57, f64::MIN_POSITIVE] {
             let back = WideSum::from_f64(x, 1.0).to_f64(1.0);
-            assert!((back - x).abs() <= 2.0f64.powi(-129), "{x:e} came back as {back:e}");
+            assert!((back - x).abs() <= 2.0f64.powi(-193), "{x:e} came back as {back:e}");
         }
+        // Beyond 2¹⁹¹ it saturates instead of wrapping.
+        assert!(WideSum::from_f64(1e60, 1.0).to_f64(1.0) > 3e57);
+        assert!(WideSum::from_f64(f64::NEG_INFINITY, 1.0).to_f64(1.0) < -3e57);
         // A sum that floats get wrong: 1e20 + 1 − 1e20 is exactly 1 here.
         let s = WideSum::from_f64(1e20, 1.0) + WideSum::from_f64(1.0, 1.0) + WideSum::from_f64(-1e20, 1.0);
         assert_eq!(s.to_f64(1.0), 1.0);
@@ -250,7 +273,7 @@ mod tests {
 
     #[test]
     fn cube_units_round_to_nearest_and_sum_in_any_order() {
-        let scale = CubeScale::new(1e-12);
+        let scale = CubeScale::new(1e-12, 1 << 26);
         let v: Vec<f64> = values(5000).iter().map(|x| x * 1e-14).collect();
         let forward = v.iter().fold(0i128, |a, &x| a.wrapping_add(scale.to_units(x)));
         let backward = v.iter().rev().fold(0i128, |a, &x| a.wrapping_add(scale.to_units(x)));
@@ -259,8 +282,16 @@ mod tests {
         let float_sum: f64 = v.iter().sum();
         let magnitude: f64 = v.iter().map(|x| x.abs()).sum();
         assert!((scale.to_j(forward) - float_sum).abs() < 1e-14 * magnitude, "{} vs {float_sum}", scale.to_j(forward));
-        assert_eq!(scale.to_units(1e-12), 1i128 << 72);
-        assert_eq!(scale.to_units(-1e-12), -(1i128 << 72));
+        // 2²⁶ photons: 118 − 26 = 92 fractional bits.
+        assert_eq!(scale.to_units(1e-12), 1i128 << 92);
+        assert_eq!(scale.to_units(-1e-12), -(1i128 << 92));
+        assert_eq!(CubeScale::new(1e-12, (1 << 26) + 1).to_units(1e-12), 1i128 << 91);
+        // 256 times the whole run's energy still fits a cell, at any photon count.
+        for photons in [1u64, 3, 4096, 1_000_000, 1_000_000_000_000_000] {
+            let s = CubeScale::new(1e-12, photons);
+            let most = s.to_units(256.0 * photons as f64 * 1e-12);
+            assert!(most > 0 && most < i128::MAX, "{photons}: {most}");
+        }
         // Large values take the slow path, same answer.
         assert!((scale.to_j(scale.to_units(1e-5)) / 1e-5 - 1.0).abs() < 1e-15);
     }

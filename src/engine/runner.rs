@@ -13,7 +13,7 @@ use super::geometry::Geometry;
 use super::local_estimate::{ApertureSampling, SemiAnalytic};
 use super::medium::StratifiedMedium;
 use super::result::{EnergyBudget, RenderResult, Tally, ORDER_CLASSES};
-use super::sums::RunSums;
+use super::sums::{ChunkTotals, RunSums};
 use super::source::{splitmix64, SourceSet, Uniform};
 use super::stratify::{HistoryStratum, Stratum};
 use super::transport::{run_history, HistoryCounts, World};
@@ -316,7 +316,7 @@ pub fn render_part(
     };
     let bins = scene.time_bins.bins;
     let pixels = scene.camera.pixels * scene.camera.pixels;
-    let mut sums = RunSums::new(bins, pixels, photon_weight_j);
+    let mut sums = RunSums::new(bins, pixels, photon_weight_j, opts.photons);
     let scale = sums.cube_scale();
     let set_photons = set.photons(opts.photons);
     let run = |i: u64| {
@@ -340,7 +340,15 @@ pub fn render_part(
             }
         }
         let t = &out.tallies;
-        sums.add_chunk_tallies(&t.waveform, &t.waveform_total, &t.received, &t.by_order, &out.budget, &out.counts, out.photons);
+        sums.add_chunk_tallies(ChunkTotals {
+            waveform: &t.waveform,
+            waveform_total: &t.waveform_total,
+            received: &t.received,
+            received_by_order: &t.by_order,
+            budget: &out.budget,
+            counts: &out.counts,
+            photons: out.photons,
+        });
         if let Some(p) = progress {
             p(sums.photons, set_photons);
         }

@@ -12,6 +12,11 @@ use super::transport::HistoryCounts;
 use super::variance_reduction::VrCounts;
 use crate::scene::Scene;
 
+/// Revision of what a seed means: bump it with any change that alters the
+/// bits a scene and seed give (physics, sampling, summation), so that parts
+/// rendered by different builds are never merged into a result neither gives.
+pub const ENGINE_REVISION: u32 = 1;
+
 /// A tally in wide sums: the sum in units of the photon weight, the sum of
 /// squares in units of its square.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -49,6 +54,18 @@ fn budget_from_fields(f: [f64; BUDGET_FIELDS]) -> EnergyBudget {
     }
 }
 
+/// What one chunk adds besides its detections: its floating-point tallies
+/// (summed in history order inside the chunk), budget, counts and photons.
+pub struct ChunkTotals<'a> {
+    pub waveform: &'a [Vec<Tally>],
+    pub waveform_total: &'a [Tally],
+    pub received: &'a [Tally; 4],
+    pub received_by_order: &'a [[Tally; 4]; ORDER_CLASSES],
+    pub budget: &'a EnergyBudget,
+    pub counts: &'a HistoryCounts,
+    pub photons: u64,
+}
+
 /// Order-independent totals of the chunks run so far.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunSums {
@@ -56,6 +73,8 @@ pub struct RunSums {
     pub pixels: usize,
     /// Starting weight of every photon, J: the unit of the sums.
     pub photon_weight_j: f64,
+    /// Photons of the whole run (which sets the cube's unit).
+    pub run_photons: u64,
     /// `[bin][pixel][stokes]`, as `RenderResult::cube`.
     pub cube: Vec<CubeSum>,
     /// `[order_class × bins + bin]`.
@@ -78,11 +97,12 @@ pub struct RunSums {
 pub struct ShapeMismatch(pub String);
 
 impl RunSums {
-    pub fn new(bins: usize, pixels: usize, photon_weight_j: f64) -> Self {
+    pub fn new(bins: usize, pixels: usize, photon_weight_j: f64, run_photons: u64) -> Self {
         Self {
             bins,
             pixels,
             photon_weight_j,
+            run_photons,
             cube: vec![0; bins * pixels * 4],
             waveform: vec![WideTally::default(); ORDER_CLASSES * bins],
             waveform_total: vec![WideTally::default(); bins],
@@ -100,11 +120,11 @@ impl RunSums {
     /// The empty totals of a render of `scene` with `photons` photons.
     pub fn for_scene(scene: &Scene, photons: u64) -> Self {
         let w = super::source::SourceSet::new(&scene.sources).total_energy_j / photons as f64;
-        Self::new(scene.time_bins.bins, scene.camera.pixels * scene.camera.pixels, w)
+        Self::new(scene.time_bins.bins, scene.camera.pixels * scene.camera.pixels, w, photons)
     }
 
     pub fn cube_scale(&self) -> CubeScale {
-        CubeScale::new(self.photon_weight_j)
+        CubeScale::new(self.photon_weight_j, self.run_photons)
     }
 
     #[inline]
@@ -119,17 +139,8 @@ impl RunSums {
 
     /// Adds one chunk's floating-point tallies (each summed in history
     /// order inside the chunk), budget and counts.
-    #[allow(clippy::too_many_arguments)]
-    pub fn add_chunk_tallies(
-        &mut self,
-        waveform: &[Vec<Tally>],
-        waveform_total: &[Tally],
-        received: &[Tally; 4],
-        received_by_order: &[[Tally; 4]; ORDER_CLASSES],
-        budget: &EnergyBudget,
-        counts: &HistoryCounts,
-        photons: u64,
-    ) {
+    pub fn add_chunk_tallies(&mut self, chunk: ChunkTotals) {
+        let ChunkTotals { waveform, waveform_total, received, received_by_order, budget, counts, photons } = chunk;
         let (w, w2) = (self.photon_weight_j, self.photon_weight_j * self.photon_weight_j);
         let add = |wide: &mut WideTally, t: &Tally| {
             if t.sum != 0.0 || t.sum_sq != 0.0 {
@@ -168,6 +179,9 @@ impl RunSums {
                 "{} bins × {} pixels against {} bins × {} pixels",
                 self.bins, self.pixels, o.bins, o.pixels
             )));
+        }
+        if self.run_photons != o.run_photons {
+            return Err(ShapeMismatch(format!("parts of runs of {} and {} photons", self.run_photons, o.run_photons)));
         }
         if self.photon_weight_j.to_bits() != o.photon_weight_j.to_bits() {
             return Err(ShapeMismatch(format!("photon weight {:e} J against {:e} J", self.photon_weight_j, o.photon_weight_j)));

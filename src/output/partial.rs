@@ -26,10 +26,11 @@
 //! agree: a truncated, corrupt or foreign file is refused with the reason.
 
 use super::{write_atomic, OutputError};
-use crate::engine::exact_sum::WideSum;
+use crate::engine::exact_sum::{WideSum, WIDE_BYTES};
 use crate::engine::result::ORDER_CLASSES;
 use crate::engine::runner::{ChunkSet, CHUNK_PHOTONS};
-use crate::engine::sums::{RunSums, WideTally, BUDGET_FIELDS};
+use crate::engine::sums::{RunSums, WideTally, BUDGET_FIELDS, ENGINE_REVISION};
+use crate::scene::Scene;
 use crate::engine::variance_reduction::VrCounts;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -37,7 +38,10 @@ use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: &[u8; 8] = b"UNDQPART";
-pub const FORMAT: u32 = 1;
+/// 2: 384-bit wide sums, the engine revision in the header.
+pub const FORMAT: u32 = 2;
+/// Most shards of one run.
+pub const MAX_SHARDS: u64 = 1_000_000;
 /// File name extension of partial results.
 pub const EXTENSION: &str = "undqpart";
 /// Longest header accepted (it carries the scene text, itself at most 1 MiB).
@@ -47,9 +51,10 @@ static CRC: crc::Crc<u64> = crc::Crc::<u64>::new(&crc::CRC_64_XZ);
 /// Which run a partial belongs to, and which part of it it is.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PartialHeader {
-    /// Version of undique that rendered it: parts of different versions
-    /// are not merged (the physics may differ).
+    /// Version of undique that rendered it, and its engine revision: parts
+    /// of different ones are not merged (the bits a seed gives may differ).
     pub version: String,
+    pub engine_revision: u32,
     pub scene_name: String,
     pub scene_hash: String,
     /// Where the scene was read from (its tabulated files are found next to it).
@@ -81,6 +86,78 @@ pub struct PartialHeader {
     pub wall_s: f64,
 }
 
+impl PartialHeader {
+    /// Why `other` is not a part of the same run as `self`, if it is not.
+    pub fn check_same_run(&self, other: &PartialHeader) -> Result<(), String> {
+        let differs = |what: &str, a: &dyn std::fmt::Display, b: &dyn std::fmt::Display| Err(format!("{what} {a} against {b}"));
+        if other.scene_hash != self.scene_hash {
+            return differs("scene hash", &other.scene_hash, &self.scene_hash);
+        }
+        if other.seed != self.seed {
+            return differs("seed", &other.seed, &self.seed);
+        }
+        if other.photons != self.photons {
+            return differs("photon count", &other.photons, &self.photons);
+        }
+        if other.mode != self.mode {
+            return differs("mode", &other.mode, &self.mode);
+        }
+        if other.version != self.version {
+            return differs("undique version", &other.version, &self.version);
+        }
+        if other.engine_revision != self.engine_revision {
+            return differs("engine revision", &other.engine_revision, &self.engine_revision);
+        }
+        if other.chunk_photons != self.chunk_photons {
+            return differs("photons per chunk", &other.chunk_photons, &self.chunk_photons);
+        }
+        Ok(())
+    }
+
+    /// Why these parts cannot be merged by this build, if they cannot.
+    pub fn check_this_build(&self) -> Result<(), String> {
+        if self.engine_revision != ENGINE_REVISION || self.chunk_photons != CHUNK_PHOTONS {
+            return Err(format!(
+                "rendered by another engine (revision {}, {} photons per chunk; this undique: revision {ENGINE_REVISION}, {CHUNK_PHOTONS})",
+                self.engine_revision, self.chunk_photons
+            ));
+        }
+        Ok(())
+    }
+
+    /// Why the sums cannot be `scene`'s, if they cannot: their shape and
+    /// photon weight must be what a render of the scene gives.
+    pub fn check_fits(&self, scene: &Scene) -> Result<(), String> {
+        let expected = RunSums::for_scene(scene, self.photons);
+        if (self.bins, self.pixels) != (expected.bins, expected.pixels) {
+            return Err(format!(
+                "{} bins × {} pixels, the scene has {} × {}",
+                self.bins, self.pixels, expected.bins, expected.pixels
+            ));
+        }
+        if self.photon_weight_bits != expected.photon_weight_j.to_bits() {
+            return Err(format!(
+                "photon weight {:e} J, the scene's is {:e} J",
+                f64::from_bits(self.photon_weight_bits),
+                expected.photon_weight_j
+            ));
+        }
+        Ok(())
+    }
+
+    /// The sums this header describes, from their encoded `body`.
+    pub fn sums_from_body(&self, body: &[u8]) -> Result<RunSums, String> {
+        let mut sums = RunSums::new(self.bins, self.pixels, f64::from_bits(self.photon_weight_bits), self.photons);
+        decode_sums(&mut sums, body)?;
+        sums.scatterings = self.scatterings;
+        sums.reflections = self.reflections;
+        sums.vr = self.variance_reduction;
+        sums.chunks = self.chunks_done;
+        sums.photons = self.photons_done;
+        Ok(sums)
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ChunkRange {
     pub first: u64,
@@ -104,6 +181,16 @@ pub enum PartialError {
     Output(#[from] OutputError),
 }
 
+/// The partial results in `dir` (its `*.undqpart` files), in name order.
+pub fn partial_files_in(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut found: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == EXTENSION) && p.is_file())
+        .collect();
+    found.sort();
+    Ok(found)
+}
+
 /// The file name of shard `k` of `n`: `partial-0003-of-0010.undqpart`.
 pub fn file_name(k: u64, n: u64) -> String {
     let digits = n.to_string().len().max(4);
@@ -116,13 +203,15 @@ const MAX_VARINT_BYTES: u64 = 19;
 /// Bytes of the fixed-size part of a body (everything but the cube).
 fn tally_bytes(bins: usize) -> Option<u64> {
     let tallies = (ORDER_CLASSES as u64 + 1).checked_mul(bins as u64)? + 4 + 4 * ORDER_CLASSES as u64;
-    tallies.checked_mul(64)?.checked_add(BUDGET_FIELDS as u64 * 32)
+    tallies.checked_mul(2 * WIDE_BYTES as u64)?.checked_add((BUDGET_FIELDS * WIDE_BYTES) as u64)
 }
 
-/// Most bytes the body of sums of `bins` bins and `pixels` pixels can take.
-pub fn max_body_len(bins: usize, pixels: usize) -> Option<u64> {
+/// Fewest and most bytes the body of sums of `bins` bins and `pixels`
+/// pixels can take (a cube cell takes 1 to 19 bytes).
+pub fn body_len_range(bins: usize, pixels: usize) -> Option<(u64, u64)> {
     let cells = (bins as u64).checked_mul(pixels as u64)?.checked_mul(4)?;
-    cells.checked_mul(MAX_VARINT_BYTES)?.checked_add(tally_bytes(bins)?)
+    let fixed = tally_bytes(bins)?;
+    Some((cells.checked_add(fixed)?, cells.checked_mul(MAX_VARINT_BYTES)?.checked_add(fixed)?))
 }
 
 fn put_varint(out: &mut Vec<u8>, x: i128) {
@@ -180,9 +269,9 @@ pub fn decode_sums(s: &mut RunSums, bytes: &[u8]) -> Result<(), String> {
         return Err(format!("{} bytes after the cube, {fixed} expected", rest.len()));
     }
     let mut wide = || {
-        let (b, r) = rest.split_at(32);
+        let (b, r) = rest.split_at(WIDE_BYTES);
         rest = r;
-        WideSum::from_le_bytes(b.try_into().expect("32 bytes"))
+        WideSum::from_le_bytes(b.try_into().expect("WIDE_BYTES bytes"))
     };
     let tallies = s
         .waveform
@@ -257,8 +346,9 @@ fn open_partial(path: &Path) -> Result<(std::io::BufReader<std::fs::File>, Parti
     file.read_exact(&mut len).map_err(|_| bad("truncated before its body".into()))?;
     head.extend_from_slice(&len);
     let body = u64::from_le_bytes(len);
-    let most = max_body_len(header.bins, header.pixels).ok_or_else(|| bad("header gives an impossible size".into()))?;
-    if body > most || size != 16 + header_len + 8 + body + 8 {
+    let (least, most) = body_len_range(header.bins, header.pixels).ok_or_else(|| bad("header gives an impossible size".into()))?;
+    // The body's length bounds the cube the header may claim, before anything is allocated.
+    if body < least || body > most || size != 16 + header_len + 8 + body + 8 {
         return Err(bad(format!(
             "{size} bytes, which its header ({} bins × {} pixels, body of {body} bytes) does not account for (truncated or damaged)",
             header.bins, header.pixels
@@ -280,13 +370,7 @@ pub fn read_partial(path: &Path) -> Result<(PartialHeader, RunSums), PartialErro
     if digest.finalize() != u64::from_le_bytes(crc_bytes.try_into().expect("8 bytes")) {
         return Err(bad("checksum mismatch (damaged file)".into()));
     }
-    let mut sums = RunSums::new(header.bins, header.pixels, f64::from_bits(header.photon_weight_bits));
-    decode_sums(&mut sums, body_bytes).map_err(bad)?;
-    sums.scatterings = header.scatterings;
-    sums.reflections = header.reflections;
-    sums.vr = header.variance_reduction;
-    sums.chunks = header.chunks_done;
-    sums.photons = header.photons_done;
+    let sums = header.sums_from_body(body_bytes).map_err(bad)?;
     Ok((header, sums))
 }
 
@@ -301,50 +385,41 @@ pub struct Merged {
 }
 
 /// Checks that the files `paths` are the shards of one run, each once and
-/// none missing (from their headers, before any body is read), then adds
-/// them up one file at a time (in any order: the sums are exact).
+/// none missing (from their headers, before any body is read; only the
+/// first header is kept), then adds them up one file at a time (in any
+/// order: the sums are exact).
 pub fn merge_partials(paths: &[PathBuf]) -> Result<Merged, PartialError> {
     let mismatch = |m: String| Err(PartialError::Mismatch(m));
-    let headers = paths.iter().map(|p| read_partial_header(p)).collect::<Result<Vec<_>, _>>()?;
-    let (Some(first_path), Some(first)) = (paths.first(), headers.first()) else {
+    let Some(first_path) = paths.first() else {
         return mismatch("no partial results given".into());
     };
-    let (first_path, first) = (first_path.clone(), first.clone());
-    let mut seen: BTreeMap<u64, PathBuf> = BTreeMap::new();
-    for (path, h) in paths.iter().zip(&headers) {
-        let differs = |what: &str, a: &dyn std::fmt::Display, b: &dyn std::fmt::Display| {
-            PartialError::Mismatch(format!(
-                "{} is not a part of the same run as {}: {what} {a} against {b}",
-                path.display(),
-                first_path.display()
-            ))
-        };
-        if h.scene_hash != first.scene_hash {
-            return Err(differs("scene hash", &h.scene_hash, &first.scene_hash));
-        }
-        if h.seed != first.seed {
-            return Err(differs("seed", &h.seed, &first.seed));
-        }
-        if h.photons != first.photons {
-            return Err(differs("photon count", &h.photons, &first.photons));
-        }
-        if h.mode != first.mode {
-            return Err(differs("mode", &h.mode, &first.mode));
-        }
-        if h.version != first.version {
-            return Err(differs("undique version", &h.version, &first.version));
-        }
-        if h.chunk_photons != first.chunk_photons || h.chunk_photons != CHUNK_PHOTONS {
-            return Err(differs("photons per chunk", &h.chunk_photons, &CHUNK_PHOTONS));
-        }
+    let first = read_partial_header(first_path)?;
+    first.check_this_build().map_err(|e| PartialError::Mismatch(format!("{}: {e}", first_path.display())))?;
+    if first.shards == 0 || first.shards > MAX_SHARDS {
+        return mismatch(format!("{}: {} shards (1 to {MAX_SHARDS})", first_path.display(), first.shards));
+    }
+    // Shard → (file, digest of its header): the bodies are read against these.
+    let mut seen: BTreeMap<u64, (PathBuf, u64)> = BTreeMap::new();
+    for path in paths {
+        let h = if path == first_path { first.clone() } else { read_partial_header(path)? };
+        first.check_same_run(&h).map_err(|e| {
+            PartialError::Mismatch(format!("{} is not a part of the same run as {}: {e}", path.display(), first_path.display()))
+        })?;
         if h.shards != first.shards {
-            return Err(differs("shard count", &h.shards, &first.shards));
+            return mismatch(format!(
+                "{} is not a part of the same run as {}: shard count {} against {}",
+                path.display(),
+                first_path.display(),
+                h.shards,
+                first.shards
+            ));
         }
         if h.shard >= h.shards {
             return mismatch(format!("{}: shard {} of {} does not exist", path.display(), h.shard, h.shards));
         }
-        let expected: ChunkRange = ChunkSet::shard(h.photons, h.shard, h.shards).into();
-        if h.chunks != expected || h.chunks_done != ChunkSet::shard(h.photons, h.shard, h.shards).len() {
+        let set = ChunkSet::shard(h.photons, h.shard, h.shards);
+        let expected: ChunkRange = set.into();
+        if h.chunks != expected || h.chunks_done != set.len() || h.photons_done != set.photons(h.photons) {
             return mismatch(format!(
                 "{}: shard {} of {} should hold chunks {}..{}, it holds {}..{} ({} done)",
                 path.display(),
@@ -357,43 +432,50 @@ pub fn merge_partials(paths: &[PathBuf]) -> Result<Merged, PartialError> {
                 h.chunks_done
             ));
         }
-        if let Some(other) = seen.insert(h.shard, path.clone()) {
-            return mismatch(format!(
-                "shard {} of {} is given twice: {} and {}",
-                h.shard,
-                h.shards,
-                other.display(),
-                path.display()
-            ));
+        let shard = h.shard;
+        if let Some((other, _)) = seen.insert(shard, (path.clone(), header_digest(&h))) {
+            return mismatch(format!("shard {shard} of {} is given twice: {} and {}", first.shards, other.display(), path.display()));
         }
     }
-    let missing: Vec<u64> = (0..first.shards).filter(|k| !seen.contains_key(k)).collect();
-    if !missing.is_empty() {
-        let list: Vec<String> = missing.iter().take(10).map(|k| k.to_string()).collect();
-        let more = if missing.len() > 10 { format!(" and {} more", missing.len() - 10) } else { String::new() };
+    let missing = first.shards - seen.len() as u64;
+    if missing > 0 {
+        let absent = (0..first.shards).filter(|k| !seen.contains_key(k));
+        let list: Vec<String> = absent.clone().take(10).map(|k| k.to_string()).collect();
+        let more = if missing > 10 { format!(" and {} more", missing - 10) } else { String::new() };
+        let example = absent.clone().next().expect("a missing shard");
         return mismatch(format!(
-            "{} of {} shards missing: shard {}{more} (expected files like {})",
-            missing.len(),
+            "{missing} of {} shards missing: shard {}{more} (expected files like {})",
             first.shards,
             list.join(", "),
-            file_name(missing[0], first.shards)
+            file_name(example, first.shards)
         ));
     }
-    let (_, mut total) = read_partial(&first_path)?;
-    let (mut threads, mut wall_s) = (first.threads, first.wall_s);
-    for (path, checked) in paths.iter().zip(&headers).skip(1) {
+    let mut total: Option<RunSums> = None;
+    let (mut threads, mut wall_s) = (0, 0.0f64);
+    for (path, checked) in seen.values() {
         let (h, sums) = read_partial(path)?;
-        if &h != checked {
+        if header_digest(&h) != *checked {
             return mismatch(format!("{} changed while it was being merged", path.display()));
         }
-        total.merge(&sums).map_err(|e| PartialError::Mismatch(format!("{}: {e}", path.display())))?;
+        match &mut total {
+            None => total = Some(sums),
+            Some(t) => t.merge(&sums).map_err(|e| PartialError::Mismatch(format!("{}: {e}", path.display())))?,
+        }
         threads = threads.max(h.threads);
         wall_s = wall_s.max(h.wall_s);
     }
+    let total = total.expect("at least one part");
     if total.photons != first.photons {
         return mismatch(format!("the parts hold {} photons, the run has {}", total.photons, first.photons));
     }
     Ok(Merged { header: first, sums: total, threads, wall_s })
+}
+
+/// A digest of a header, kept for each part between reading the headers
+/// and reading the bodies instead of the header (whose scene text can be a
+/// MiB).
+fn header_digest(h: &PartialHeader) -> u64 {
+    CRC.checksum(&serde_json::to_vec(h).expect("header serializes"))
 }
 
 #[cfg(test)]
@@ -402,7 +484,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn sample_sums() -> RunSums {
-        let mut s = RunSums::new(3, 2, 1.5e-12);
+        let mut s = RunSums::new(3, 2, 1.5e-12, 10);
         for (i, c) in s.cube.iter_mut().enumerate() {
             *c = match i % 6 {
                 0 => 0,
@@ -423,8 +505,9 @@ mod tests {
         let s = sample_sums();
         let mut bytes = Vec::new();
         encode_sums(&s, &mut bytes);
-        assert!(bytes.len() as u64 <= max_body_len(s.bins, s.pixels).unwrap());
-        let mut back = RunSums::new(3, 2, 1.5e-12);
+        let (least, most) = body_len_range(s.bins, s.pixels).unwrap();
+        assert!((least..=most).contains(&(bytes.len() as u64)));
+        let mut back = RunSums::new(3, 2, 1.5e-12, 10);
         decode_sums(&mut back, &bytes).unwrap();
         assert_eq!(back, s);
         // One byte more or less is refused.
@@ -439,8 +522,17 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(file_name(0, 1));
         let sums = sample_sums();
-        let header = PartialHeader {
+        let header = sample_header();
+        write_partial(&path, &header, &sums).unwrap();
+        let (h, back) = read_partial(&path).unwrap();
+        assert_eq!((h, back.cube), (header, sums.cube.clone()));
+        damaged(&path);
+    }
+
+    fn sample_header() -> PartialHeader {
+        PartialHeader {
             version: "x".into(),
+            engine_revision: ENGINE_REVISION,
             scene_name: "s".into(),
             scene_hash: "h".into(),
             scene_file: "f".into(),
@@ -462,14 +554,14 @@ mod tests {
             variance_reduction: VrCounts::default(),
             threads: 1,
             wall_s: 0.0,
-        };
-        write_partial(&path, &header, &sums).unwrap();
-        let (h, back) = read_partial(&path).unwrap();
-        assert_eq!((h, back.cube), (header, sums.cube.clone()));
-        let good = std::fs::read(&path).unwrap();
+        }
+    }
+
+    fn damaged(path: &Path) {
+        let good = std::fs::read(path).unwrap();
         let reason = |bytes: &[u8]| {
-            std::fs::write(&path, bytes).unwrap();
-            read_partial(&path).unwrap_err().to_string()
+            std::fs::write(path, bytes).unwrap();
+            read_partial(path).unwrap_err().to_string()
         };
         assert!(reason(&good[..good.len() - 1]).contains("truncated"), "{}", reason(&good[..good.len() - 1]));
         let mut flipped = good.clone();
@@ -480,10 +572,51 @@ mod tests {
         assert!(reason(b"UND").contains("too short"));
     }
 
+    /// A file with a good checksum whose header lies about the shape or the split.
+    fn write_with_header(path: &Path, header: &PartialHeader, body: &[u8]) {
+        let json = serde_json::to_vec(header).unwrap();
+        let mut bytes = MAGIC.to_vec();
+        bytes.extend_from_slice(&FORMAT.to_le_bytes());
+        bytes.extend_from_slice(&(json.len() as u32).to_le_bytes());
+        bytes.extend_from_slice(&json);
+        bytes.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        bytes.extend_from_slice(body);
+        let crc = CRC.checksum(&bytes);
+        bytes.extend_from_slice(&crc.to_le_bytes());
+        std::fs::write(path, bytes).unwrap();
+    }
+
+    #[test]
+    fn a_lying_header_is_refused_before_anything_is_allocated() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("lie.undqpart");
+        let mut h = sample_header();
+        let mut body = Vec::new();
+        encode_sums(&sample_sums(), &mut body);
+        // A cube of 10¹² cells in a file of a few hundred bytes.
+        h.bins = 1_000_000;
+        h.pixels = 1_000_000;
+        write_with_header(&path, &h, &body);
+        let e = read_partial(&path).unwrap_err().to_string();
+        assert!(e.contains("does not account for"), "{e}");
+        // 10¹⁸ shards: refused, not counted.
+        let mut h = sample_header();
+        h.shards = 1_000_000_000_000_000_000;
+        write_with_header(&path, &h, &body);
+        let e = merge_partials(&[path.clone()]).err().unwrap().to_string();
+        assert!(e.contains("shards (1 to 1000000)"), "{e}");
+        // Another engine's parts.
+        let mut h = sample_header();
+        h.engine_revision += 1;
+        write_with_header(&path, &h, &body);
+        let e = merge_partials(&[path]).err().unwrap().to_string();
+        assert!(e.contains("another engine"), "{e}");
+    }
+
     proptest! {
         #[test]
         fn decoding_any_bytes_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
-            let mut s = RunSums::new(2, 3, 1.0);
+            let mut s = RunSums::new(2, 3, 1.0, 10);
             let _ = decode_sums(&mut s, &bytes);
         }
 
