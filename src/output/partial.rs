@@ -603,7 +603,7 @@ mod tests {
         let mut h = sample_header();
         h.shards = 1_000_000_000_000_000_000;
         write_with_header(&path, &h, &body);
-        let e = merge_partials(&[path.clone()]).err().unwrap().to_string();
+        let e = merge_partials(std::slice::from_ref(&path)).err().unwrap().to_string();
         assert!(e.contains("shards (1 to 1000000)"), "{e}");
         // Another engine's parts.
         let mut h = sample_header();
