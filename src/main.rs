@@ -467,7 +467,27 @@ fn run_bench(args: BenchArgs) -> Result<(), CliError> {
     Ok(())
 }
 
+/// The failed statistical checks of a run, on stderr (docs/outputs.md, `statistics`).
+pub(crate) fn warn_statistics(r: &RenderResult) {
+    let Some(stats) = &r.statistics else { return };
+    let warnings = stats.warnings();
+    if warnings.is_empty() {
+        return;
+    }
+    eprintln!(
+        "warning: {} statistical check(s) failed: the error estimates of this run may not be trustworthy ({} photons, {} batches):",
+        warnings.len(),
+        stats.photons,
+        stats.batches
+    );
+    for w in &warnings {
+        eprintln!("  {w}");
+    }
+    eprintln!("  run more photons; summary.json `statistics` has every figure (docs/outputs.md)");
+}
+
 pub(crate) fn print_report(dir: &Path, r: &RenderResult) {
+    warn_statistics(r);
     let n = r.photons;
     let rate = if r.wall_s > 0.0 { r.photons as f64 / r.wall_s } else { 0.0 };
     let received = r.received[0];

@@ -104,6 +104,7 @@ fn test_result(scene: &Scene) -> RenderResult {
         },
         refractive_index: N_WATER,
         variance_reduction: Default::default(),
+        statistics: None,
     }
 }
 

@@ -16,6 +16,7 @@ pub mod ray_distance;
 pub mod result;
 pub mod runner;
 pub mod source;
+pub mod statistics;
 pub mod stratify;
 pub mod sums;
 pub mod transport;

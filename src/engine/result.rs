@@ -121,6 +121,9 @@ pub struct RenderResult {
     pub refractive_index: f64,
     /// What variance reduction did (all zero in direct mode).
     pub variance_reduction: super::variance_reduction::VrCounts,
+    /// The statistical checks of the tallies (`None` for a result that was
+    /// not rendered here: a cache file, a synthetic cube).
+    pub statistics: Option<super::statistics::Statistics>,
 }
 
 impl RenderResult {

@@ -13,6 +13,7 @@ use super::geometry::Geometry;
 use super::local_estimate::{ApertureSampling, SemiAnalytic};
 use super::medium::StratifiedMedium;
 use super::result::{EnergyBudget, RenderResult, Tally, ORDER_CLASSES};
+use super::statistics::{ChunkStats, STAT_TALLIES};
 use super::sums::{ChunkTotals, RunSums};
 use super::source::{splitmix64, SourceSet, Uniform};
 use super::stratify::{HistoryStratum, Stratum};
@@ -59,6 +60,7 @@ struct ChunkOutput {
     budget: EnergyBudget,
     counts: HistoryCounts,
     photons: u64,
+    stats: ChunkStats,
 }
 
 /// Per-history tallies: each history's total contribution to a quantity is
@@ -80,19 +82,29 @@ impl Tallies {
         }
     }
 
-    /// Folds one finished history. `scratch` is reused between histories.
-    fn add_history(&mut self, detections: &mut [Detection]) {
+    /// Folds one finished history; `gate` weighs each time bin by its
+    /// overlap with the default gate, and `stats` gets the history's scores.
+    fn add_history(&mut self, detections: &mut [Detection], gate: &[f64], stats: &mut ChunkStats) {
         if detections.is_empty() {
             return;
         }
         let mut total = [0.0; 4];
         let mut by_order = [[0.0; 4]; ORDER_CLASSES];
+        let mut gated = 0.0;
         for d in detections.iter() {
             for k in 0..4 {
                 total[k] += d.stokes_j[k];
                 by_order[d.order as usize][k] += d.stokes_j[k];
             }
+            gated += d.stokes_j[0] * gate[d.bin as usize];
         }
+        let mut scores = [0.0; STAT_TALLIES];
+        scores[0] = total[0];
+        for (s, o) in scores[1..=ORDER_CLASSES].iter_mut().zip(&by_order) {
+            *s = o[0];
+        }
+        scores[STAT_TALLIES - 1] = gated;
+        stats.add_history(&scores);
         for k in 0..4 {
             add(&mut self.received[k], total[k]);
             for (mine, theirs) in self.by_order.iter_mut().zip(by_order.iter()) {
@@ -319,9 +331,10 @@ pub fn render_part(
     let mut sums = RunSums::new(bins, pixels, photon_weight_j, opts.photons);
     let scale = sums.cube_scale();
     let set_photons = set.photons(opts.photons);
+    let gate = gate_weights(scene);
     let run = |i: u64| {
         let c = set.get(i);
-        run_chunk(&world, estimator, opts.seed, c, ChunkSet::chunk_photons(c, opts.photons), opts.photons, bins)
+        run_chunk(&world, estimator, opts.seed, c, ChunkSet::chunk_photons(c, opts.photons), opts.photons, &gate)
     };
     run_in_chunk_order(set.len(), threads, run, |_, out| {
         sums.add_detections(&scale, &out.detections);
@@ -348,6 +361,7 @@ pub fn render_part(
             budget: &out.budget,
             counts: &out.counts,
             photons: out.photons,
+            stats: &out.stats,
         });
         if let Some(p) = progress {
             p(sums.photons, set_photons);
@@ -429,8 +443,22 @@ where
     }
 }
 
+/// Overlap of each time bin with the scene's default gate (0 to 1), as
+/// `RenderResult::gated_image` weighs them.
+fn gate_weights(scene: &Scene) -> Vec<f64> {
+    let tb = scene.time_bins;
+    let (g0, g1) = (scene.camera.gate.delay_s, scene.camera.gate.delay_s + scene.camera.gate.width_s);
+    (0..tb.bins)
+        .map(|bin| {
+            let b0 = tb.start_s + bin as f64 * tb.bin_width_s;
+            ((g1.min(b0 + tb.bin_width_s) - g0.max(b0)) / tb.bin_width_s).clamp(0.0, 1.0)
+        })
+        .collect()
+}
+
 /// Runs the `photons` histories of chunk `chunk` of a render of `total` photons.
-fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, photons: u64, total: u64, bins: usize) -> ChunkOutput {
+fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, photons: u64, total: u64, gate: &[f64]) -> ChunkOutput {
+    let bins = gate.len();
     let stratified = world.window.is_some_and(|w| w.stratified_emission);
     let mut rng = ChunkRng::new(seed, chunk);
     let mut sink = HistorySink::default();
@@ -442,17 +470,19 @@ fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, ph
         budget: EnergyBudget::default(),
         counts: HistoryCounts::default(),
         photons,
+        stats: ChunkStats::new(total),
     };
     for j in 0..photons {
         sink.detections.clear();
         let stratum = Stratum { index: chunk * CHUNK_PHOTONS + j, count: total };
+        out.stats.begin_history(stratum.index);
         sink.stratum = stratified.then_some(HistoryStratum { stratum, key: seed });
         run_history(world, estimator, &mut rng, &mut sink, &mut out.budget, &mut out.counts, &mut stack);
         if !sink.detections.is_empty() {
             out.detections.extend_from_slice(&sink.detections);
             out.history_ends.push(out.detections.len() as u32);
         }
-        out.tallies.add_history(&mut sink.detections);
+        out.tallies.add_history(&mut sink.detections, gate, &mut out.stats);
     }
     out
 }

@@ -8,6 +8,7 @@
 use super::exact_sum::{CubeScale, CubeSum, WideSum};
 use super::estimator::Detection;
 use super::result::{EnergyBudget, RenderResult, Tally, ORDER_CLASSES};
+use super::statistics::{ChunkStats, StatSums};
 use super::transport::HistoryCounts;
 use super::variance_reduction::VrCounts;
 use crate::scene::Scene;
@@ -64,6 +65,7 @@ pub struct ChunkTotals<'a> {
     pub budget: &'a EnergyBudget,
     pub counts: &'a HistoryCounts,
     pub photons: u64,
+    pub stats: &'a ChunkStats,
 }
 
 /// Order-independent totals of the chunks run so far.
@@ -89,6 +91,8 @@ pub struct RunSums {
     /// Chunks and photons these totals hold.
     pub chunks: u64,
     pub photons: u64,
+    /// The history statistics of the tallies (super::statistics).
+    pub stats: StatSums,
 }
 
 /// Two totals that cannot be added (different shapes or photon weights).
@@ -114,6 +118,7 @@ impl RunSums {
             vr: VrCounts::default(),
             chunks: 0,
             photons: 0,
+            stats: StatSums::new(StatSums::batch_count(run_photons)),
         }
     }
 
@@ -140,7 +145,8 @@ impl RunSums {
     /// Adds one chunk's floating-point tallies (each summed in history
     /// order inside the chunk), budget and counts.
     pub fn add_chunk_tallies(&mut self, chunk: ChunkTotals) {
-        let ChunkTotals { waveform, waveform_total, received, received_by_order, budget, counts, photons } = chunk;
+        let ChunkTotals { waveform, waveform_total, received, received_by_order, budget, counts, photons, stats } = chunk;
+        self.stats.add_chunk(stats, self.photon_weight_j);
         let (w, w2) = (self.photon_weight_j, self.photon_weight_j * self.photon_weight_j);
         let add = |wide: &mut WideTally, t: &Tally| {
             if t.sum != 0.0 || t.sum_sq != 0.0 {
@@ -213,6 +219,7 @@ impl RunSums {
         self.vr.add(&o.vr);
         self.chunks += o.chunks;
         self.photons += o.photons;
+        self.stats.merge(&o.stats);
         Ok(())
     }
 
@@ -245,6 +252,7 @@ impl RunSums {
             refractive_index: scene.medium.refractive_index,
             mode: mode.to_string(),
             variance_reduction: self.vr,
+            statistics: Some(self.stats.analyse(w)),
         }
     }
 }

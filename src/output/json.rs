@@ -92,6 +92,7 @@ pub(super) fn write_summary_json(
         "received_by_order_stderr_j": by_order(&|k| r.received_by_order[k].map(|t| t.stderr(n))),
         "energy_budget_j": r.budget,
         "variance_reduction": variance_reduction_json(scene, r),
+        "statistics": r.statistics,
         "image_j_per_count": image.j_per_count,
         "image_max_j": image.max_j,
         "image_gate_ns": [round_sig(gate.delay_s * 1e9), round_sig((gate.delay_s + gate.width_s) * 1e9)],

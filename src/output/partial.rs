@@ -15,8 +15,11 @@
 //!         cube: bins × pixels × 4 i128, each zigzag LEB128 (a zero cell,
 //!         most of them, takes one byte); waveform: 4 × bins tallies;
 //!         waveform_total: bins tallies; received: 4 tallies;
-//!         received_by_order: 4 × 4 tallies; budget: 8 wide sums
-//!         (a tally = sum, sum of squares; a wide sum = 32 bytes, low half first)
+//!         received_by_order: 4 × 4 tallies; budget: 8 wide sums;
+//!         statistics: batches × 6 × (Σx, Σx²) wide sums, batches × u64
+//!         photons, 6 × (Σx³, Σx⁴) wide sums, 6 × (u8 count + the largest
+//!         scores as f64) (a tally = sum, sum of squares; a wide sum = 48
+//!         bytes, little-endian)
 //! crc     u64      CRC-64/XZ of every byte before it
 //! ```
 //!
@@ -29,6 +32,7 @@ use super::{write_atomic, OutputError};
 use crate::engine::exact_sum::{WideSum, WIDE_BYTES};
 use crate::engine::result::ORDER_CLASSES;
 use crate::engine::runner::{ChunkSet, CHUNK_PHOTONS};
+use crate::engine::statistics::{StatSums, STAT_TALLIES, TOP_SCORES};
 use crate::engine::sums::{RunSums, WideTally, BUDGET_FIELDS, ENGINE_REVISION};
 use crate::scene::Scene;
 use crate::engine::variance_reduction::VrCounts;
@@ -38,8 +42,9 @@ use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: &[u8; 8] = b"UNDQPART";
-/// 2: 384-bit wide sums, the engine revision in the header.
-pub const FORMAT: u32 = 2;
+/// 2: 384-bit wide sums, the engine revision in the header; 3: the history
+/// statistics (batches, high moments, largest scores).
+pub const FORMAT: u32 = 3;
 /// Most shards of one run.
 pub const MAX_SHARDS: u64 = 1_000_000;
 /// File name extension of partial results.
@@ -206,12 +211,21 @@ fn tally_bytes(bins: usize) -> Option<u64> {
     tallies.checked_mul(2 * WIDE_BYTES as u64)?.checked_add((BUDGET_FIELDS * WIDE_BYTES) as u64)
 }
 
-/// Fewest and most bytes the body of sums of `bins` bins and `pixels`
-/// pixels can take (a cube cell takes 1 to 19 bytes).
-pub fn body_len_range(bins: usize, pixels: usize) -> Option<(u64, u64)> {
+/// Bytes of the statistics of `batches` batches: (fewest, most).
+fn stats_bytes(batches: usize) -> (u64, u64) {
+    let (b, t, w) = (batches as u64, STAT_TALLIES as u64, WIDE_BYTES as u64);
+    let fixed = b * t * 2 * w + b * 8 + t * 2 * w + t;
+    (fixed, fixed + t * TOP_SCORES as u64 * 8)
+}
+
+/// Fewest and most bytes the body of sums of `bins` bins, `pixels` pixels
+/// and `batches` statistics batches can take (a cube cell takes 1 to 19
+/// bytes, the largest scores 0 to 100 per tally).
+pub fn body_len_range(bins: usize, pixels: usize, batches: usize) -> Option<(u64, u64)> {
     let cells = (bins as u64).checked_mul(pixels as u64)?.checked_mul(4)?;
     let fixed = tally_bytes(bins)?;
-    Some((cells.checked_add(fixed)?, cells.checked_mul(MAX_VARINT_BYTES)?.checked_add(fixed)?))
+    let (s0, s1) = stats_bytes(batches);
+    Some((cells.checked_add(fixed + s0)?, cells.checked_mul(MAX_VARINT_BYTES)?.checked_add(fixed + s1)?))
 }
 
 fn put_varint(out: &mut Vec<u8>, x: i128) {
@@ -254,6 +268,24 @@ pub fn encode_sums(s: &RunSums, out: &mut Vec<u8>) {
     for b in &s.budget {
         out.extend_from_slice(&b.to_le_bytes());
     }
+    let st = &s.stats;
+    for batch in &st.batches {
+        for m in batch.iter().flatten() {
+            out.extend_from_slice(&m.to_le_bytes());
+        }
+    }
+    for n in &st.batch_photons {
+        out.extend_from_slice(&n.to_le_bytes());
+    }
+    for m in st.high_moments.iter().flatten() {
+        out.extend_from_slice(&m.to_le_bytes());
+    }
+    for top in &st.top {
+        out.push(top.len() as u8);
+        for x in top {
+            out.extend_from_slice(&x.to_bits().to_le_bytes());
+        }
+    }
 }
 
 /// Reads sums encoded by [`encode_sums`] into `s` (of the right shape),
@@ -264,15 +296,20 @@ pub fn decode_sums(s: &mut RunSums, bytes: &[u8]) -> Result<(), String> {
         *c = get_varint(bytes, &mut at)?;
     }
     let fixed = tally_bytes(s.bins).ok_or("size overflows")?;
+    let (least, most) = stats_bytes(s.stats.batches.len());
     let mut rest = &bytes[at..];
-    if rest.len() as u64 != fixed {
-        return Err(format!("{} bytes after the cube, {fixed} expected", rest.len()));
+    if (rest.len() as u64) < fixed + least || rest.len() as u64 > fixed + most {
+        return Err(format!("{} bytes after the cube, {} to {} expected", rest.len(), fixed + least, fixed + most));
     }
-    let mut wide = || {
-        let (b, r) = rest.split_at(WIDE_BYTES);
+    let mut take = |n: usize| -> Result<&[u8], String> {
+        if rest.len() < n {
+            return Err("the statistics end early".into());
+        }
+        let (b, r) = rest.split_at(n);
         rest = r;
-        WideSum::from_le_bytes(b.try_into().expect("WIDE_BYTES bytes"))
+        Ok(b)
     };
+    let mut wide = || take(WIDE_BYTES).map(|b| WideSum::from_le_bytes(b.try_into().expect("WIDE_BYTES bytes")));
     let tallies = s
         .waveform
         .iter_mut()
@@ -280,11 +317,37 @@ pub fn decode_sums(s: &mut RunSums, bytes: &[u8]) -> Result<(), String> {
         .chain(s.received.iter_mut())
         .chain(s.received_by_order.iter_mut().flatten());
     for t in tallies {
-        t.sum = wide();
-        t.sum_sq = wide();
+        t.sum = wide()?;
+        t.sum_sq = wide()?;
     }
     for b in s.budget.iter_mut() {
-        *b = wide();
+        *b = wide()?;
+    }
+    let st = &mut s.stats;
+    for m in st.batches.iter_mut().flatten().flatten() {
+        *m = wide()?;
+    }
+    for n in st.batch_photons.iter_mut() {
+        *n = u64::from_le_bytes(take(8)?.try_into().expect("8 bytes"));
+    }
+    for m in st.high_moments.iter_mut().flatten() {
+        *m = take(WIDE_BYTES).map(|b| WideSum::from_le_bytes(b.try_into().expect("WIDE_BYTES bytes")))?;
+    }
+    for top in st.top.iter_mut() {
+        let count = take(1)?[0] as usize;
+        if count > TOP_SCORES {
+            return Err(format!("{count} largest scores, at most {TOP_SCORES}"));
+        }
+        top.clear();
+        for _ in 0..count {
+            top.push(f64::from_bits(u64::from_le_bytes(take(8)?.try_into().expect("8 bytes"))));
+        }
+        if top.windows(2).any(|p| p[0] < p[1]) || top.iter().any(|x| !x.is_finite()) {
+            return Err("the largest scores are not a descending list of numbers".into());
+        }
+    }
+    if !rest.is_empty() {
+        return Err(format!("{} bytes left after the statistics", rest.len()));
     }
     Ok(())
 }
@@ -346,7 +409,9 @@ fn open_partial(path: &Path) -> Result<(std::io::BufReader<std::fs::File>, Parti
     file.read_exact(&mut len).map_err(|_| bad("truncated before its body".into()))?;
     head.extend_from_slice(&len);
     let body = u64::from_le_bytes(len);
-    let (least, most) = body_len_range(header.bins, header.pixels).ok_or_else(|| bad("header gives an impossible size".into()))?;
+    let batches = StatSums::batch_count(header.photons);
+    let (least, most) =
+        body_len_range(header.bins, header.pixels, batches).ok_or_else(|| bad("header gives an impossible size".into()))?;
     // The body's length bounds the cube the header may claim, before anything is allocated.
     if body < least || body > most || size != 16 + header_len + 8 + body + 8 {
         return Err(bad(format!(
@@ -497,6 +562,10 @@ mod tests {
         }
         s.waveform[4].sum.add_f64(3e-12, 1.5e-12);
         s.budget[7].add_f64(-2e-13, 1.5e-12);
+        s.stats.batches[3][2][1].add_f64(7e-30, 1.0);
+        s.stats.batch_photons = (0..s.stats.batches.len() as u64).map(|b| b * 3 + 1).collect();
+        s.stats.high_moments[1][0].add_f64(-5e-40, 1.0);
+        s.stats.top[2] = vec![3e-12, 2e-12, 2e-12, 1e-15];
         s
     }
 
@@ -505,7 +574,7 @@ mod tests {
         let s = sample_sums();
         let mut bytes = Vec::new();
         encode_sums(&s, &mut bytes);
-        let (least, most) = body_len_range(s.bins, s.pixels).unwrap();
+        let (least, most) = body_len_range(s.bins, s.pixels, s.stats.batches.len()).unwrap();
         assert!((least..=most).contains(&(bytes.len() as u64)));
         let mut back = RunSums::new(3, 2, 1.5e-12, 10);
         decode_sums(&mut back, &bytes).unwrap();

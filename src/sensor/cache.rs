@@ -21,6 +21,7 @@
 //! failure means the file is rendered again and replaced (never a panic).
 
 use crate::engine::result::{EnergyBudget, RenderResult, Tally, ORDER_CLASSES};
+use crate::engine::statistics::{Statistics, TallyStatistics};
 use crate::engine::variance_reduction::VrCounts;
 use crate::engine::{self, EngineError, Progress, RenderOptions};
 use crate::scene::{Scene, TimeBinning};
@@ -29,8 +30,9 @@ use std::io::{self, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: &[u8; 8] = b"UNDQCUBE";
-/// 4: the engine's sums became exact fixed point (the last bits of results changed).
-pub const FORMAT_VERSION: u32 = 4;
+/// 4: the engine's sums became exact fixed point (the last bits of results
+/// changed); 5: the statistical checks of the tallies.
+pub const FORMAT_VERSION: u32 = 5;
 static CRC: crc::Crc<u64> = crc::Crc::<u64>::new(&crc::CRC_64_XZ);
 
 #[derive(Debug, thiserror::Error)]
@@ -204,6 +206,27 @@ fn encode<W: Write>(o: &mut Out<W>, key: &str, photons: u64, seed: u64, r: &Rend
     let v = &r.variance_reduction;
     for n in [v.forced_splits, v.window_splits, v.roulette_killed, v.roulette_survived, v.receiver_biased] {
         o.u64(n)?;
+    }
+    // The statistical checks: a flag, then batches, photons and per tally its figures.
+    match &r.statistics {
+        None => o.u64(0)?,
+        Some(st) => {
+            o.u64(1)?;
+            o.u64(st.batches as u64)?;
+            o.u64(st.photons)?;
+            o.u64(st.tallies.len() as u64)?;
+            for t in &st.tallies {
+                o.str(&t.tally)?;
+                for x in [t.sum_j, t.share, t.relative_error, t.batch_relative_error, t.vov, t.fom_ratio, t.tail_slope.unwrap_or(f64::NAN), t.largest_history_share] {
+                    o.f64(x)?;
+                }
+                o.u64(t.checked as u64)?;
+                o.u64(t.failed.len() as u64)?;
+                for f in &t.failed {
+                    o.str(f)?;
+                }
+            }
+        }
     }
     let crc = std::mem::replace(&mut o.crc, CRC.digest()).finalize();
     o.w.write_all(&crc.to_le_bytes())
@@ -391,6 +414,46 @@ pub fn read_file(path: &Path, key: &str, photons: u64, seed: u64) -> io::Result<
         roulette_survived: i.u64()?,
         receiver_biased: i.u64()?,
     };
+    let statistics = match i.u64()? {
+        0 => None,
+        1 => {
+            let batches = i.usize()?;
+            let photons = i.u64()?;
+            let count = i.usize()?;
+            if count > 64 {
+                return Err(bad("too many statistics tallies"));
+            }
+            let mut tallies = Vec::with_capacity(count);
+            for _ in 0..count {
+                let tally = i.str()?;
+                let mut x = [0.0; 8];
+                for v in x.iter_mut() {
+                    *v = i.f64()?;
+                }
+                let checked = i.u64()? == 1;
+                let n = i.usize()?;
+                if n > 64 {
+                    return Err(bad("too many failed checks"));
+                }
+                let failed = (0..n).map(|_| i.str()).collect::<io::Result<Vec<_>>>()?;
+                tallies.push(TallyStatistics {
+                    tally,
+                    sum_j: x[0],
+                    share: x[1],
+                    relative_error: x[2],
+                    batch_relative_error: x[3],
+                    vov: x[4],
+                    fom_ratio: x[5],
+                    tail_slope: (!x[6].is_nan()).then_some(x[6]),
+                    largest_history_share: x[7],
+                    checked,
+                    failed,
+                });
+            }
+            Some(Statistics { batches, photons, tallies })
+        }
+        _ => return Err(bad("bad statistics flag")),
+    };
     if i.remaining != 0 {
         return Err(bad("trailing bytes after the result"));
     }
@@ -422,5 +485,6 @@ pub fn read_file(path: &Path, key: &str, photons: u64, seed: u64) -> io::Result<
         budget,
         refractive_index,
         variance_reduction,
+        statistics,
     })
 }

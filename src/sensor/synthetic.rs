@@ -88,6 +88,7 @@ pub fn result(scene: &Scene, cube: Vec<f64>) -> RenderResult {
         received,
         received_by_order,
         budget: EnergyBudget { launched_j: received[0].sum, captured_j: received[0].sum, ..Default::default() },
+        statistics: None,
         refractive_index: scene.medium.refractive_index,
         variance_reduction: Default::default(),
     }
