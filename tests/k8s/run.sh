@@ -36,26 +36,7 @@ echo "k8s render job: 8 indexed pods + merge = the one-process render, byte for 
 passed=$((passed + 1))
 
 # The library job: plan onto the "volume", 16 indexed pods, then the merge.
-cat > "$data/base.toml" <<'TOML'
-name = "small fog"
-[range]
-background_m = 3.0
-[[source]]
-kind = "beam"
-wavelength_nm = 532.0
-pulse_energy_j = 1e-3
-divergence_mrad = 150.0
-[camera]
-aperture_diameter_m = 0.4
-focal_length_mm = 50.0
-pixels = 16
-fov_mrad = 150.0
-[[cloud]]
-start_m = 0.5
-end_m = 2.0
-optical_depth = 1.0
-phase = { kind = "henyey_greenstein", g = 0.8 }
-TOML
+cp tests/library/base.toml "$data/base.toml"
 printf 'base = "base.toml"\nphotons = 9000\n[[sweep]]\nkey = "cloud.0.optical_depth"\nvalues = [0.5, 2.0]\n' > "$data/sweep.toml"
 "$undique" library plan "$data/sweep.toml" --out "$data/lib" > /dev/null
 python3 tools/k8s/local_indexed_job.py tools/k8s/library-job.yaml \

@@ -257,29 +257,7 @@ EOF
 fi
 
 # ---------------------------------------------------------------- 3. a library in 2 shards
-cat > "$W/base.toml" <<'EOF'
-name = "small fog"
-[range]
-background_m = 3.0
-[[source]]
-kind = "beam"
-wavelength_nm = 532.0
-pulse_energy_j = 1e-3
-divergence_mrad = 150.0
-[camera]
-aperture_diameter_m = 0.4
-focal_length_mm = 50.0
-pixels = 16
-fov_mrad = 150.0
-[[cloud]]
-start_m = 0.5
-end_m = 2.0
-optical_depth = 1.0
-phase = { kind = "henyey_greenstein", g = 0.8 }
-[output]
-time_bin_ns = 0.5
-time_span_ns = 25.0
-EOF
+cp "$ROOT/tests/library/base.toml" "$W/base.toml"
 cat > "$W/sweep.toml" <<'EOF'
 base = "base.toml"
 photons = 9000
