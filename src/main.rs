@@ -173,6 +173,10 @@ struct RenderArgs {
     #[arg(long, conflicts_with = "shard")]
     mpi: bool,
 
+    /// No progress display on stderr.
+    #[arg(long, short = 'q')]
+    quiet: bool,
+
     /// Run even when a pilot render estimates the run at over an hour
     /// (runs above 10^7 photons are timed first; the estimate is printed
     /// beyond a minute).
@@ -343,7 +347,7 @@ pub(crate) fn sanitize_name(name: &str) -> String {
 fn run_render(args: RenderArgs) -> Result<(), CliError> {
     let opts = RenderOptions { photons: args.photons, seed: args.seed, threads: args.threads };
     if args.mpi {
-        return cli::mpi::render_mpi(args.scene.as_deref(), &opts, args.mode, args.out.as_deref());
+        return cli::mpi::render_mpi(args.scene.as_deref(), &opts, args.mode, args.out.as_deref(), args.quiet);
     }
     let source = cli::shard::load_scene_source(args.scene.as_deref(), false)?;
     let scene = &source.scene;
@@ -359,10 +363,10 @@ fn run_render(args: RenderArgs) -> Result<(), CliError> {
     }
     let out_dir = args.out.clone().unwrap_or_else(|| Path::new("out").join(sanitize_name(&scene.name)));
     if let Some(shard) = args.shard {
-        cli::shard::render_shard(&source, &opts, args.mode, shard, &out_dir)?;
+        cli::shard::render_shard(&source, &opts, args.mode, shard, &out_dir, args.quiet)?;
         return Ok(());
     }
-    let result = render_with_progress(scene, &opts, args.mode)?;
+    let result = render_with_progress(scene, &opts, args.mode, args.quiet)?;
     let files = output::write_outputs(&out_dir, scene, &result)?;
     print_report(&files.dir, &result);
     Ok(())
@@ -370,8 +374,8 @@ fn run_render(args: RenderArgs) -> Result<(), CliError> {
 
 /// Runs the engine with a progress bar on stderr that appears only once the
 /// run has lasted a second (and only when stderr is a terminal).
-fn render_with_progress(scene: &Scene, opts: &RenderOptions, mode: engine::Mode) -> Result<RenderResult, EngineError> {
-    cli::progress::with_progress(opts.photons, |progress| engine::render_with(scene, opts, mode, &mut [], Some(progress)))
+fn render_with_progress(scene: &Scene, opts: &RenderOptions, mode: engine::Mode, quiet: bool) -> Result<RenderResult, EngineError> {
+    cli::progress::with_progress(opts.photons, quiet, |progress| engine::render_with(scene, opts, mode, &mut [], Some(progress)))
 }
 
 fn run_bench(args: BenchArgs) -> Result<(), CliError> {

@@ -346,7 +346,7 @@ fn render(dir: &Path, shard: Option<Shard>, threads: Option<usize>) -> Result<()
     let opts = RenderOptions { photons: m.photons, seed: m.seed, threads };
     for (i, source) in sources.iter().enumerate() {
         eprintln!("scene {}/{}: {}", i + 1, sources.len(), source.scene.name);
-        render_shard(source, &opts, MODE, shard, &parts_dir(dir, i)).map_err(|e| (e.exit_code(), e.to_string()))?;
+        render_shard(source, &opts, MODE, shard, &parts_dir(dir, i), false).map_err(|e| (e.exit_code(), e.to_string()))?;
     }
     Ok(())
 }

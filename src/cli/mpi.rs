@@ -16,7 +16,7 @@ use std::path::Path;
 use undique::engine::{self, RenderOptions};
 
 #[cfg(not(feature = "mpi"))]
-pub fn render_mpi(_: Option<&Path>, _: &RenderOptions, _: engine::Mode, _: Option<&Path>) -> Result<(), crate::CliError> {
+pub fn render_mpi(_: Option<&Path>, _: &RenderOptions, _: engine::Mode, _: Option<&Path>, _: bool) -> Result<(), crate::CliError> {
     Err(crate::CliError::Unsupported(
         "this undique was built without MPI: build it with `cargo build --release --features mpi` \
          (needs an MPI library and its compiler wrapper, e.g. Debian's openmpi-bin and libopenmpi-dev, and libclang-dev), \
@@ -82,6 +82,7 @@ mod with_mpi {
         opts: &RenderOptions,
         mode: engine::Mode,
         out: Option<&Path>,
+        quiet: bool,
     ) -> Result<(), crate::CliError> {
         let t0 = Instant::now();
         // Worker threads may panic, and the panic hook then aborts from them.
@@ -111,7 +112,7 @@ mod with_mpi {
             eprintln!("mpi: {size} ranks, {} chunks of the run each (about)", ChunkSet::all(total).end.div_ceil(size));
             let mine = set.photons(total).max(1);
             // Rank 0's share, scaled to the whole run: progress is shown once.
-            crate::cli::progress::with_progress(total, |progress| {
+            crate::cli::progress::with_progress(total, quiet, |progress| {
                 let scaled = |done: u64, _: u64| progress((done as u128 * total as u128 / mine as u128) as u64, total);
                 render_part(scene, opts, mode, set, &mut [], Some(&scaled))
             })

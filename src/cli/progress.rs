@@ -1,6 +1,6 @@
 //! The progress display of long runs: an indicatif bar on a terminal, a
-//! plain line every 10 % elsewhere (CI logs, pipes), nothing for the first
-//! second.
+//! plain line every 5 s elsewhere (CI logs, pipes), nothing for the first
+//! second; `--quiet` shows none of it.
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 use std::io::IsTerminal;
@@ -9,9 +9,15 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use undique::engine::Progress;
 
+/// Seconds between two plain progress lines.
+const PLAIN_EVERY_S: f64 = 5.0;
+
 /// Runs `run` with a progress callback for `photons` photons on stderr; the
-/// bar appears only once the run has lasted a second.
-pub fn with_progress<T>(photons: u64, run: impl FnOnce(Progress) -> T) -> T {
+/// bar appears only once the run has lasted a second. `quiet`: no display.
+pub fn with_progress<T>(photons: u64, quiet: bool, run: impl FnOnce(Progress) -> T) -> T {
+    if quiet {
+        return run(&|_: u64, _: u64| {});
+    }
     let bar = ProgressBar::with_draw_target(Some(photons), ProgressDrawTarget::hidden());
     bar.set_style(
         ProgressStyle::with_template(
@@ -25,9 +31,10 @@ pub fn with_progress<T>(photons: u64, run: impl FnOnce(Progress) -> T) -> T {
     // Workers may report out of order; show the largest count seen.
     let done = AtomicU64::new(0);
     // Without a terminal (CI logs, pipes) the bar draws nothing: a plain
-    // line every 10 % instead, once the run has lasted a second.
+    // line every few seconds instead.
     let plain = !std::io::stderr().is_terminal();
-    let printed_tenths = AtomicU64::new(0);
+    // When the next plain line is due, ms since the start.
+    let next_line_ms = AtomicU64::new((PLAIN_EVERY_S * 1e3) as u64);
     let t0 = Instant::now();
     let progress = |n: u64, total: u64| {
         let previous = done.fetch_max(n, Ordering::Relaxed);
@@ -36,11 +43,15 @@ pub fn with_progress<T>(photons: u64, run: impl FnOnce(Progress) -> T) -> T {
                 bar.set_length(total);
             }
             bar.set_position(n);
-            let tenths = n * 10 / total.max(1);
             let elapsed = t0.elapsed().as_secs_f64();
-            if plain && elapsed >= 1.0 && tenths > printed_tenths.fetch_max(tenths, Ordering::Relaxed) {
-                let eta = elapsed * (total - n) as f64 / n as f64;
-                eprintln!("render: {} % ({n}/{total} photons, {elapsed:.1} s, eta {eta:.0} s)", tenths * 10);
+            let now_ms = (elapsed * 1e3) as u64;
+            let due = next_line_ms.load(Ordering::Relaxed);
+            let mine = now_ms >= due
+                && next_line_ms.compare_exchange(due, now_ms + (PLAIN_EVERY_S * 1e3) as u64, Ordering::Relaxed, Ordering::Relaxed).is_ok();
+            if plain && mine {
+                let rate = n as f64 / elapsed;
+                let eta = (total - n) as f64 / rate.max(1e-9);
+                eprintln!("render: {} % ({n}/{total} photons, {elapsed:.0} s, {rate:.3e} photons/s, eta {eta:.0} s)", n * 100 / total.max(1));
             }
         }
     };

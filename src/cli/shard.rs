@@ -116,10 +116,11 @@ pub fn render_shard(
     mode: engine::Mode,
     shard: Shard,
     out_dir: &Path,
+    quiet: bool,
 ) -> Result<PathBuf, crate::CliError> {
     let set = ChunkSet::shard(opts.photons, shard.index, shard.count);
     let t0 = Instant::now();
-    let (sums, threads) = super::progress::with_progress(set.photons(opts.photons).max(1), |progress| {
+    let (sums, threads) = super::progress::with_progress(set.photons(opts.photons).max(1), quiet, |progress| {
         render_part(&source.scene, opts, mode, set, &mut [], Some(progress))
     })?;
     let header = header_for(source, opts, mode, shard, set, &sums, threads, t0.elapsed().as_secs_f64());

@@ -22,6 +22,7 @@ use super::variance_reduction::WeightWindow;
 use super::{EngineError, Progress, RenderOptions};
 use crate::scene::Scene;
 use rand::Rng;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex};
 use std::time::Instant;
 
@@ -276,7 +277,8 @@ impl ChunkSet {
 /// Runs the chunks of `set` of a render of `opts.photons` photons and
 /// returns their totals (and the thread count used); the totals of the
 /// sets that cover a run add up to the run's, bit for bit. `sinks` see the
-/// detections in chunk order; `progress` counts the set's photons.
+/// detections in chunk order; `progress` counts the set's photons as the
+/// workers finish them (every 256 histories, from the worker threads).
 pub fn render_part(
     scene: &Scene,
     opts: &RenderOptions,
@@ -332,9 +334,18 @@ pub fn render_part(
     let scale = sums.cube_scale();
     let set_photons = set.photons(opts.photons);
     let gate = gate_weights(scene);
+    // Photons finished by the workers, reported every PROGRESS_EVERY
+    // histories, so that progress moves within a chunk in slow scenes.
+    let finished = AtomicU64::new(0);
+    let tick = |n: u64| {
+        let done = finished.fetch_add(n, Ordering::Relaxed) + n;
+        if let Some(p) = progress {
+            p(done.min(set_photons), set_photons);
+        }
+    };
     let run = |i: u64| {
         let c = set.get(i);
-        run_chunk(&world, estimator, opts.seed, c, ChunkSet::chunk_photons(c, opts.photons), opts.photons, &gate)
+        run_chunk(&world, estimator, opts.seed, c, ChunkSet::chunk_photons(c, opts.photons), opts.photons, &gate, &tick)
     };
     run_in_chunk_order(set.len(), threads, run, |_, out| {
         sums.add_detections(&scale, &out.detections);
@@ -363,9 +374,6 @@ pub fn render_part(
             photons: out.photons,
             stats: &out.stats,
         });
-        if let Some(p) = progress {
-            p(sums.photons, set_photons);
-        }
     });
     debug_assert_eq!(sums.photons, set_photons);
     Ok((sums, threads))
@@ -456,8 +464,22 @@ fn gate_weights(scene: &Scene) -> Vec<f64> {
         .collect()
 }
 
-/// Runs the `photons` histories of chunk `chunk` of a render of `total` photons.
-fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, photons: u64, total: u64, gate: &[f64]) -> ChunkOutput {
+/// Histories between two progress reports of a worker.
+const PROGRESS_EVERY: u64 = 256;
+
+/// Runs the `photons` histories of chunk `chunk` of a render of `total`
+/// photons; `tick(n)` is told every [`PROGRESS_EVERY`] histories.
+#[allow(clippy::too_many_arguments)]
+fn run_chunk(
+    world: &World,
+    estimator: &dyn Estimator,
+    seed: u64,
+    chunk: u64,
+    photons: u64,
+    total: u64,
+    gate: &[f64],
+    tick: &(dyn Fn(u64) + Sync),
+) -> ChunkOutput {
     let bins = gate.len();
     let stratified = world.window.is_some_and(|w| w.stratified_emission);
     let mut rng = ChunkRng::new(seed, chunk);
@@ -483,6 +505,12 @@ fn run_chunk(world: &World, estimator: &dyn Estimator, seed: u64, chunk: u64, ph
             out.history_ends.push(out.detections.len() as u32);
         }
         out.tallies.add_history(&mut sink.detections, gate, &mut out.stats);
+        if (j + 1).is_multiple_of(PROGRESS_EVERY) {
+            tick(PROGRESS_EVERY);
+        }
+    }
+    if !photons.is_multiple_of(PROGRESS_EVERY) {
+        tick(photons % PROGRESS_EVERY);
     }
     out
 }
@@ -517,6 +545,21 @@ mod tests {
             let window = (threads as u64 * CHUNKS_IN_FLIGHT_PER_THREAD).max(2);
             assert!(most_ahead <= window, "{threads} threads: {most_ahead} chunks started ahead of the merge (window {window})");
         }
+    }
+
+    #[test]
+    fn progress_moves_within_a_chunk() {
+        let scene = crate::scene::default_scene();
+        let seen = Mutex::new(Vec::new());
+        let progress = |done: u64, total: u64| seen.lock().unwrap().push((done, total));
+        let opts = RenderOptions { photons: 5000, seed: 1, threads: Some(1) };
+        render_with(&scene, &opts, Mode::Direct, &mut [], Some(&progress)).unwrap();
+        let seen = seen.into_inner().unwrap();
+        // Every 256 histories, not every 4096-photon chunk: 19 reports and the rest.
+        assert_eq!(seen.len(), 5000 / 256 + 1, "{seen:?}");
+        assert!(seen.windows(2).all(|w| w[0].0 < w[1].0) && seen.iter().all(|&(_, t)| t == 5000), "{seen:?}");
+        assert_eq!(seen.last(), Some(&(5000, 5000)));
+        assert_eq!(seen[0], (256, 5000));
     }
 
     #[test]
