@@ -5,18 +5,9 @@
 //! the reason, before anything is written.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-fn undique(dir: &Path, args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_undique")).current_dir(dir).args(args).output().expect("run undique");
-    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
-}
-
-fn ok(dir: &Path, args: &[&str]) -> String {
-    let (code, stdout, stderr) = undique(dir, args);
-    assert_eq!(code, 0, "undique {args:?}\nstdout: {stdout}\nstderr: {stderr}");
-    stdout
-}
+mod common;
+use common::cli::{ok, undique};
 
 /// The summary without the fields that say how long the run took.
 fn summary_less_wall_clock(dir: &Path) -> serde_json::Value {

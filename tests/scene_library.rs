@@ -4,21 +4,11 @@
 //! `serve --library` loads them from that cache. Bad sweeps are refused
 //! with the reason.
 
-use std::path::Path;
-use std::process::Command;
 use undique::engine::{render_with, ApertureSampling, Mode, RenderOptions};
 use undique::sensor::cache;
 
-fn undique(dir: &Path, args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_undique")).current_dir(dir).args(args).output().expect("run undique");
-    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
-}
-
-fn ok(dir: &Path, args: &[&str]) -> String {
-    let (code, stdout, stderr) = undique(dir, args);
-    assert_eq!(code, 0, "undique {args:?}\nstdout: {stdout}\nstderr: {stderr}");
-    stdout
-}
+mod common;
+use common::cli::{ok, undique};
 
 const BASE: &str = include_str!("library/base.toml");
 

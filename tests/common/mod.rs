@@ -1,6 +1,8 @@
 //! Shared helpers for the physics validation tests.
 #![allow(dead_code)]
 
+pub mod cli;
+
 use undique::engine::{render, RenderOptions, RenderResult};
 use undique::scene::{parse_scene_str, Scene};
 
