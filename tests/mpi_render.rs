@@ -59,6 +59,7 @@ fn summary_less_wall_clock(dir: &Path) -> serde_json::Value {
     let m = v.as_object_mut().unwrap();
     m.remove("wall_s");
     m.remove("photons_per_s");
+    m.remove("peak_rss_bytes");
     v
 }
 

@@ -219,6 +219,7 @@ fn all_files_round_trip() {
         "interactions",
         "wall_s",
         "photons_per_s",
+        "peak_rss_bytes",
         "received_j",
         "received_stderr_j",
         "received_by_order_j",

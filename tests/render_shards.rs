@@ -13,7 +13,7 @@ use common::cli::{ok, undique};
 fn summary_less_wall_clock(dir: &Path) -> serde_json::Value {
     let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
     let m = v.as_object_mut().unwrap();
-    assert!(m.remove("wall_s").is_some() && m.remove("photons_per_s").is_some());
+    assert!(m.remove("wall_s").is_some() && m.remove("photons_per_s").is_some() && m.remove("peak_rss_bytes").is_some());
     v
 }
 

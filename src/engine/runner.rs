@@ -2,10 +2,12 @@
 //! own PCG stream (stream number = chunk index), run on worker threads and
 //! added into order-independent integer sums ([`super::sums`]), so the
 //! output is bit-identical whatever the thread count and however the run is
-//! split over processes ([`ChunkSet`]: shards, MPI ranks). Chunks are
-//! handed to the merge in chunk order (output sinks see detections in a
-//! fixed order), and memory holds only the few chunks waiting for their
-//! turn, not the run's photon count.
+//! split over processes ([`ChunkSet`]: shards, MPI ranks). Workers add
+//! their detections straight into the cube (behind per-stripe locks; the
+//! integer sums make the order irrelevant); the chunks' floating-point
+//! tallies are merged in chunk order, as are the detections when output
+//! sinks must see them in a fixed order. Memory holds the cube and the few
+//! recycled chunk buffers waiting for their turn, not the run's photon count.
 
 use super::camera::CameraModel;
 use super::estimator::{Detection, DirectCapture, Estimator, HistorySink};
@@ -14,6 +16,7 @@ use super::local_estimate::{ApertureSampling, SemiAnalytic};
 use super::medium::StratifiedMedium;
 use super::result::{EnergyBudget, RenderResult, Tally, ORDER_CLASSES};
 use super::statistics::{ChunkStats, STAT_TALLIES};
+use super::exact_sum::{CubeScale, CubeSum};
 use super::sums::{ChunkTotals, RunSums};
 use super::source::{splitmix64, SourceSet, Uniform};
 use super::stratify::{HistoryStratum, Stratum};
@@ -54,6 +57,8 @@ impl Uniform for ChunkRng {
 
 /// What one chunk produced.
 struct ChunkOutput {
+    /// The chunk's detections in history order, kept only when output
+    /// sinks need them (otherwise the workers add them to the cube).
     detections: Vec<Detection>,
     /// End index in `detections` of each history that scored.
     history_ends: Vec<u32>,
@@ -62,6 +67,31 @@ struct ChunkOutput {
     counts: HistoryCounts,
     photons: u64,
     stats: ChunkStats,
+}
+
+impl ChunkOutput {
+    fn new(bins: usize, run_photons: u64) -> Self {
+        Self {
+            detections: Vec::new(),
+            history_ends: Vec::new(),
+            tallies: Tallies::new(bins),
+            budget: EnergyBudget::default(),
+            counts: HistoryCounts::default(),
+            photons: 0,
+            stats: ChunkStats::new(run_photons),
+        }
+    }
+
+    /// Empties the output for the next chunk, keeping its buffers.
+    fn reset(&mut self, run_photons: u64) {
+        self.detections.clear();
+        self.history_ends.clear();
+        self.tallies.reset();
+        self.budget = EnergyBudget::default();
+        self.counts = HistoryCounts::default();
+        self.photons = 0;
+        self.stats = ChunkStats::new(run_photons);
+    }
 }
 
 /// Per-history tallies: each history's total contribution to a quantity is
@@ -81,6 +111,15 @@ impl Tallies {
             received: [Tally::default(); 4],
             by_order: [[Tally::default(); 4]; ORDER_CLASSES],
         }
+    }
+
+    fn reset(&mut self) {
+        for order in &mut self.waveform {
+            order.fill(Tally::default());
+        }
+        self.waveform_total.fill(Tally::default());
+        self.received = [Tally::default(); 4];
+        self.by_order = [[Tally::default(); 4]; ORDER_CLASSES];
     }
 
     /// Folds one finished history; `gate` weighs each time bin by its
@@ -334,6 +373,12 @@ pub fn render_part(
     let scale = sums.cube_scale();
     let set_photons = set.photons(opts.photons);
     let gate = gate_weights(scene);
+    // Without sinks, which must see the detections in chunk order, the
+    // workers add them straight into the cube (integer sums: the order does
+    // not matter), so a chunk keeps no detection list.
+    let mut cube = std::mem::take(&mut sums.cube);
+    let striped = StripedCube::new(&mut cube, pixels, scale);
+    let workers_add = sinks.is_empty().then_some(&striped);
     // Photons finished by the workers, reported every PROGRESS_EVERY
     // histories, so that progress moves within a chunk in slow scenes.
     let finished = AtomicU64::new(0);
@@ -343,13 +388,15 @@ pub fn render_part(
             p(done.min(set_photons), set_photons);
         }
     };
-    let run = |i: u64| {
+    let run = |i: u64, spare: Option<ChunkOutput>| {
         let c = set.get(i);
-        run_chunk(&world, estimator, opts.seed, c, ChunkSet::chunk_photons(c, opts.photons), opts.photons, &gate, &tick)
+        let mut out = spare.unwrap_or_else(|| ChunkOutput::new(bins, opts.photons));
+        run_chunk(&world, estimator, opts.seed, c, ChunkSet::chunk_photons(c, opts.photons), opts.photons, &gate, &tick, workers_add, &mut out);
+        out
     };
     run_in_chunk_order(set.len(), threads, run, |_, out| {
-        sums.add_detections(&scale, &out.detections);
         if !sinks.is_empty() {
+            striped.add(&out.detections);
             let mut begin = 0;
             for &end in &out.history_ends {
                 for d in &out.detections[begin..end as usize] {
@@ -374,21 +421,67 @@ pub fn render_part(
             photons: out.photons,
             stats: &out.stats,
         });
+        out
     });
+    drop(striped);
+    sums.cube = cube;
     debug_assert_eq!(sums.photons, set_photons);
     Ok((sums, threads))
+}
+
+/// The run's cube cut by time bin into stripes, each behind its own lock,
+/// so that workers can add detections as they score them.
+struct StripedCube<'a> {
+    stripes: Vec<Mutex<&'a mut [CubeSum]>>,
+    bins_per_stripe: usize,
+    pixels: usize,
+    scale: CubeScale,
+}
+
+/// Stripes of the cube: enough that workers seldom wait on each other.
+const CUBE_STRIPES: usize = 64;
+
+impl<'a> StripedCube<'a> {
+    fn new(cube: &'a mut [CubeSum], pixels: usize, scale: CubeScale) -> Self {
+        let bins = cube.len() / (4 * pixels).max(1);
+        let bins_per_stripe = bins.div_ceil(CUBE_STRIPES).max(1);
+        let stripes = cube.chunks_mut((bins_per_stripe * pixels * 4).max(1)).map(Mutex::new).collect();
+        Self { stripes, bins_per_stripe, pixels, scale }
+    }
+
+    /// Adds the detections; each run of them in one stripe takes its lock once.
+    fn add(&self, detections: &[Detection]) {
+        let stripe_of = |d: &Detection| d.bin as usize / self.bins_per_stripe;
+        let mut rest = detections;
+        while let Some(first) = rest.first() {
+            let k = stripe_of(first);
+            let run = rest.iter().position(|d| stripe_of(d) != k).unwrap_or(rest.len());
+            let mut cells = self.stripes[k].lock().unwrap_or_else(|e| e.into_inner());
+            let first_bin = k * self.bins_per_stripe;
+            for d in &rest[..run] {
+                let i = ((d.bin as usize - first_bin) * self.pixels + d.pixel as usize) * 4;
+                for (cell, &x) in cells[i..i + 4].iter_mut().zip(&d.stokes_j) {
+                    *cell = cell.wrapping_add(self.scale.to_units(x));
+                }
+            }
+            rest = &rest[run..];
+        }
+    }
 }
 
 /// Runs chunks 0 … `chunks` − 1 on `threads` workers and hands each output
 /// to `merge` on this thread, strictly in chunk order (which is what makes
 /// the result independent of the thread count). At most
 /// `CHUNKS_IN_FLIGHT_PER_THREAD × threads` chunks are run ahead of the
-/// merge. A panic in a worker stops the others and is raised here.
+/// merge. What `merge` hands back is given to a later `run` to fill again,
+/// so the window's buffers are allocated once, not per chunk (freed in
+/// another thread's arena, they would also fragment the heap as the run
+/// goes). A panic in a worker stops the others and is raised here.
 fn run_in_chunk_order<T, R, M>(chunks: u64, threads: usize, run: R, mut merge: M)
 where
     T: Send,
-    R: Fn(u64) -> T + Sync,
-    M: FnMut(u64, T),
+    R: Fn(u64, Option<T>) -> T + Sync,
+    M: FnMut(u64, T) -> T,
 {
     struct Shared<T> {
         /// Next chunk to hand out.
@@ -396,16 +489,18 @@ where
         /// Chunks merged so far.
         merged: u64,
         ready: std::collections::BTreeMap<u64, T>,
+        /// Merged outputs, to be filled again.
+        spare: Vec<T>,
         panic: Option<Box<dyn std::any::Any + Send>>,
     }
     let window = (threads as u64 * CHUNKS_IN_FLIGHT_PER_THREAD).max(2);
-    let shared = Mutex::new(Shared { next: 0, merged: 0, ready: Default::default(), panic: None });
+    let shared = Mutex::new(Shared { next: 0, merged: 0, ready: Default::default(), spare: Vec::new(), panic: None });
     let changed = Condvar::new();
     let lock = || shared.lock().unwrap_or_else(|e| e.into_inner());
     std::thread::scope(|scope| {
         for _ in 0..threads.max(1) {
             scope.spawn(|| loop {
-                let c = {
+                let (c, spare) = {
                     let mut st = lock();
                     while st.panic.is_none() && st.next < chunks && st.next >= st.merged + window {
                         st = changed.wait(st).unwrap_or_else(|e| e.into_inner());
@@ -414,9 +509,9 @@ where
                         return;
                     }
                     st.next += 1;
-                    st.next - 1
+                    (st.next - 1, st.spare.pop())
                 };
-                let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(c)));
+                let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(c, spare)));
                 let mut st = lock();
                 match out {
                     Ok(out) => {
@@ -441,8 +536,11 @@ where
                 }
             };
             let Some(out) = out else { break };
-            merge(c, out);
-            lock().merged = c + 1;
+            let spent = merge(c, out);
+            let mut st = lock();
+            st.merged = c + 1;
+            st.spare.push(spent);
+            drop(st);
             changed.notify_all();
         }
     });
@@ -479,32 +577,30 @@ fn run_chunk(
     total: u64,
     gate: &[f64],
     tick: &(dyn Fn(u64) + Sync),
-) -> ChunkOutput {
-    let bins = gate.len();
+    cube: Option<&StripedCube>,
+    out: &mut ChunkOutput,
+) {
     let stratified = world.window.is_some_and(|w| w.stratified_emission);
     let mut rng = ChunkRng::new(seed, chunk);
     let mut sink = HistorySink::default();
     let mut stack = Vec::new();
-    let mut out = ChunkOutput {
-        detections: Vec::new(),
-        history_ends: Vec::new(),
-        tallies: Tallies::new(bins),
-        budget: EnergyBudget::default(),
-        counts: HistoryCounts::default(),
-        photons,
-        stats: ChunkStats::new(total),
-    };
+    out.reset(total);
+    out.photons = photons;
     for j in 0..photons {
         sink.detections.clear();
         let stratum = Stratum { index: chunk * CHUNK_PHOTONS + j, count: total };
         out.stats.begin_history(stratum.index);
         sink.stratum = stratified.then_some(HistoryStratum { stratum, key: seed });
         run_history(world, estimator, &mut rng, &mut sink, &mut out.budget, &mut out.counts, &mut stack);
-        if !sink.detections.is_empty() {
+        if cube.is_none() && !sink.detections.is_empty() {
             out.detections.extend_from_slice(&sink.detections);
             out.history_ends.push(out.detections.len() as u32);
         }
+        // Sorts the history's detections by time bin.
         out.tallies.add_history(&mut sink.detections, gate, &mut out.stats);
+        if let Some(cube) = cube {
+            cube.add(&sink.detections);
+        }
         if (j + 1).is_multiple_of(PROGRESS_EVERY) {
             tick(PROGRESS_EVERY);
         }
@@ -512,7 +608,6 @@ fn run_chunk(
     if !photons.is_multiple_of(PROGRESS_EVERY) {
         tick(photons % PROGRESS_EVERY);
     }
-    out
 }
 
 #[cfg(test)]
@@ -529,7 +624,7 @@ mod tests {
             run_in_chunk_order(
                 200,
                 threads,
-                |c| {
+                |c, _| {
                     started.fetch_add(1, Ordering::SeqCst);
                     // Uneven costs, so that chunks finish out of order.
                     std::thread::sleep(std::time::Duration::from_micros((c * 7919 % 13) * 50));
@@ -539,6 +634,7 @@ mod tests {
                     assert_eq!(v, c * 3);
                     merged.push(c);
                     most_ahead = most_ahead.max(started.load(Ordering::SeqCst) - c);
+                    v
                 },
             );
             assert_eq!(merged, (0..200).collect::<Vec<_>>(), "{threads} threads");
@@ -565,7 +661,7 @@ mod tests {
     #[test]
     fn a_panicking_chunk_stops_the_run_and_is_raised() {
         let r = std::panic::catch_unwind(|| {
-            run_in_chunk_order(100, 2, |c| if c == 17 { panic!("chunk 17") } else { c }, |_, _| {});
+            run_in_chunk_order(100, 2, |c, _| if c == 17 { panic!("chunk 17") } else { c }, |_, v| v);
         });
         let msg = r.unwrap_err();
         assert_eq!(msg.downcast_ref::<&str>(), Some(&"chunk 17"));

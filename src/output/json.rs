@@ -86,6 +86,7 @@ pub(super) fn write_summary_json(
         "threads": r.threads,
         "wall_s": r.wall_s,
         "photons_per_s": photons_per_s,
+        "peak_rss_bytes": peak_rss_bytes(),
         "received_j": r.received_j(),
         "received_stderr_j": r.received_stderr_j(),
         "received_by_order_j": by_order(&|k| r.received_by_order[k].map(|t| t.sum)),
@@ -100,6 +101,15 @@ pub(super) fn write_summary_json(
         "files": ALL_FILES,
     });
     write_json(path, &value)
+}
+
+/// The largest resident set this process has had (Linux `VmHWM`), bytes;
+/// `null` where the kernel does not say.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: u64 = line.trim_start_matches("VmHWM:").trim().trim_end_matches("kB").trim().parse().ok()?;
+    Some(kib * 1024)
 }
 
 /// What variance reduction did: the counts of split and killed photons,

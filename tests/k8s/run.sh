@@ -26,7 +26,7 @@ for f in ["cube.npy", "image.png", "waveform.csv", "cube.json"]:
         sys.exit(f"k8s render job: {f} differs from the one-process render")
 def summary(d):
     s = json.load(open(f"{d}/summary.json"))
-    for k in ("wall_s", "photons_per_s"):
+    for k in ("wall_s", "photons_per_s", "peak_rss_bytes"):
         s.pop(k)
     return s
 if summary(a) != summary(b):

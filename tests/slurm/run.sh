@@ -3,7 +3,7 @@
 # Installs Slurm and MUNGE (apt), writes a private config into a temp dir, starts munged,
 # slurmctld and slurmd there (stopped again on exit, whatever happens), then:
 #   - a render in 3 shards (job array + merge job, tools/slurm/submit.sh) equals the one-process
-#     render byte for byte (summary.json less wall_s and photons_per_s);
+#     render byte for byte (summary.json less wall_s, photons_per_s and peak_rss_bytes);
 #   - a 2-scene library in 2 shards: LIB/cache holds both scenes, byte for byte what an unsharded
 #     `library render` + `library merge` gives;
 #   - a failing shard cancels the merge job (--kill-on-invalid-dep) instead of leaving it pending;
@@ -244,7 +244,7 @@ else
 import json, sys
 a, b = (json.load(open(p)) for p in sys.argv[1:3])
 for d in (a, b):
-    d.pop("wall_s"); d.pop("photons_per_s")
+    d.pop("wall_s"); d.pop("photons_per_s"); d.pop("peak_rss_bytes")
 if a != b:
     print("summary.json differs:", {k: (a.get(k), b.get(k)) for k in set(a) | set(b) if a.get(k) != b.get(k)})
     sys.exit(1)
