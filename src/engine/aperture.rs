@@ -131,7 +131,9 @@ pub fn build_slices(camera: &CameraModel, rim: &Rim, lut: &PhaseLut, a: DVec3, d
         let w = x - a;
         w.dot(e2).atan2(w.dot(e1))
     };
-    let elevation = |x: DVec3| ((x - a).normalize().dot(axis)).clamp(-1.0, 1.0).acos();
+    // Elevations are compared through their cosines (acos is decreasing),
+    // and only the extremes that bound a slice pay for the acos.
+    let elevation_cos = |x: DVec3| ((x - a).normalize().dot(axis)).clamp(-1.0, 1.0);
     let r = camera.aperture_radius_m;
     let ob = b - camera.position;
     let pointing_inside = ob.length_squared() < r * r;
@@ -141,16 +143,16 @@ pub fn build_slices(camera: &CameraModel, rim: &Rim, lut: &PhaseLut, a: DVec3, d
         // Section 3.1: slices between consecutive 15° rim points E_k, with
         // elevations from 0 (point B) to the farthest of E_k, E_k+1 and the
         // arc between them.
-        let mut elev = [0.0; 2 * SLICES];
-        for (e, p) in elev.iter_mut().zip(&rim.points) {
-            *e = elevation(*p);
+        let mut elev_cos = [0.0; 2 * SLICES];
+        for (e, p) in elev_cos.iter_mut().zip(&rim.points) {
+            *e = elevation_cos(*p);
         }
         let mut p0 = azimuth(rim.points[0]);
         for k in 0..SLICES {
             let next = rim.points[(2 * k + 2) % (2 * SLICES)];
             let p1 = p0 + wrap(azimuth(next) - p0);
             phi[k] = if p1 >= p0 { (p0, p1) } else { (p1, p0) };
-            let far = elev[2 * k].max(elev[2 * k + 1]).max(elev[(2 * k + 2) % (2 * SLICES)]);
+            let far = elev_cos[2 * k].min(elev_cos[2 * k + 1]).min(elev_cos[(2 * k + 2) % (2 * SLICES)]).acos();
             theta[k] = (0.0, (far * (1.0 + THETA_MARGIN)).min(PI));
             p0 = p1;
         }
@@ -171,32 +173,38 @@ pub fn build_slices(camera: &CameraModel, rim: &Rim, lut: &PhaseLut, a: DVec3, d
         let (lo, hi) = (t0.min(t1), t0.max(t1));
         let pad = 0.01 * (hi - lo) + 1e-9;
         let (lo, width) = (centre + lo - pad, (hi - lo + 2.0 * pad) / SLICES as f64);
-        // Chord elevations at the slice edges and middles, shared between slices.
-        let mut near = [f64::INFINITY; 2 * SLICES + 1];
-        let mut far = [0.0f64; 2 * SLICES + 1];
+        // Cosines of the chord elevations at the slice edges and middles,
+        // shared between slices (−∞ and 1: no chord there).
+        let mut near_cos = [f64::NEG_INFINITY; 2 * SLICES + 1];
+        let mut far_cos = [1.0f64; 2 * SLICES + 1];
+        // The probe azimuths lo + j·width/2 by rotation, one sincos for all
+        // (the probes only bound the elevations, which carry a margin).
+        let (mut s_phi, mut c_phi) = lo.sin_cos();
+        let (s_step, c_step) = (0.5 * width).sin_cos();
         for j in 0..=2 * SLICES {
-            let p = lo + 0.5 * width * j as f64;
-            if let Some((dn, de)) = chord(camera, b, axis, e1, e2, p) {
-                near[j] = elevation(dn);
-                far[j] = elevation(de);
+            let w = e1 * c_phi + e2 * s_phi;
+            (c_phi, s_phi) = (c_phi * c_step - s_phi * s_step, s_phi * c_step + c_phi * s_step);
+            if let Some((dn, de)) = chord(camera, b, axis, w) {
+                near_cos[j] = elevation_cos(dn);
+                far_cos[j] = elevation_cos(de);
             }
         }
         // The near chord point is closest to the axis toward the rim point
         // nearest B; its slice must reach down to it, not only to its probes.
         let nearest = camera.position + (-toward) * r;
         let nearest_phi = centre + wrap(azimuth(nearest) - centre);
-        let nearest_theta = elevation(nearest);
+        let nearest_cos = elevation_cos(nearest);
         for k in 0..SLICES {
             phi[k] = (lo + k as f64 * width, lo + (k + 1) as f64 * width);
-            let mut n = near[2 * k].min(near[2 * k + 1]).min(near[2 * k + 2]);
+            let mut n_cos = near_cos[2 * k].max(near_cos[2 * k + 1]).max(near_cos[2 * k + 2]);
             if nearest_phi >= phi[k].0 && nearest_phi <= phi[k].1 {
-                n = n.min(nearest_theta);
+                n_cos = n_cos.max(nearest_cos);
             }
-            let e = far[2 * k].max(far[2 * k + 1]).max(far[2 * k + 2]);
-            if e > 0.0 && n.is_finite() {
-                theta[k] = (n * (1.0 - THETA_MARGIN), (e * (1.0 + THETA_MARGIN)).min(PI));
-            } else if e > 0.0 {
-                theta[k] = (0.0, (e * (1.0 + THETA_MARGIN)).min(PI));
+            let e_cos = far_cos[2 * k].min(far_cos[2 * k + 1]).min(far_cos[2 * k + 2]);
+            if e_cos < 1.0 {
+                let e = e_cos.acos();
+                let n = if n_cos > f64::NEG_INFINITY { n_cos.acos() * (1.0 - THETA_MARGIN) } else { 0.0 };
+                theta[k] = (n, (e * (1.0 + THETA_MARGIN)).min(PI));
             }
         }
     }
@@ -259,11 +267,11 @@ fn wedge_c(lut: &PhaseLut, forward_axis: bool, lo: f64, hi: f64) -> f64 {
     }
 }
 
-/// Points where the half-plane of azimuth `phi` about `axis` cuts the
-/// aperture rim: the ray from B in that half-plane, intersected with the circle.
-fn chord(camera: &CameraModel, b: DVec3, axis: DVec3, e1: DVec3, e2: DVec3, phi: f64) -> Option<(DVec3, DVec3)> {
+/// Points where the half-plane about `axis` toward unit `w` (⊥ axis) cuts
+/// the aperture rim: the ray from B in that half-plane, intersected with
+/// the circle.
+fn chord(camera: &CameraModel, b: DVec3, axis: DVec3, w: DVec3) -> Option<(DVec3, DVec3)> {
     let f = camera.forward;
-    let w = e1 * phi.cos() + e2 * phi.sin();
     let t = w - axis * (w.dot(f) / axis.dot(f));
     let o = b - camera.position;
     let (qa, qb, qc) = (t.dot(t), o.dot(t), o.dot(o) - camera.aperture_radius_m.powi(2));

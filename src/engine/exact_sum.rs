@@ -58,8 +58,26 @@ impl CubeScale {
 
     #[inline]
     pub fn to_j(&self, units: CubeSum) -> f64 {
-        units as f64 * self.unit_j
+        i128_to_f64(units) * self.unit_j
     }
+}
+
+/// `x as f64` (round to nearest, ties to even) through the one-instruction
+/// i64 conversion instead of the i128 library call, which dominated the
+/// conversion of a cube: the magnitude is cut to 63 bits with a sticky
+/// bit standing for the bits dropped, which rounds the same way.
+#[inline]
+pub fn i128_to_f64(x: i128) -> f64 {
+    let narrow = x as i64;
+    if narrow as i128 == x {
+        return narrow as f64;
+    }
+    let m = x.unsigned_abs();
+    let shift = 65 - m.leading_zeros() as i32;
+    let dropped = m & ((1u128 << shift) - 1);
+    let v = (m >> shift) as u64 | (dropped != 0) as u64;
+    let f = v as i64 as f64 * pow2(shift);
+    if x < 0 { -f } else { f }
 }
 
 /// 2^k exactly, for −1022 ≤ k ≤ 1023.
@@ -203,6 +221,29 @@ impl std::ops::Add for WideSum {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_fast_i128_conversion_rounds_as_the_library_does() {
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut edge = vec![0i128, 1, -1, i128::MAX, i128::MIN, i128::MIN + 1, 1 << 63, -(1 << 63), (1 << 63) - 1, -(1 << 63) - 1];
+        // Ties at every width: 2^53 + 1 shifted, with and without sticky bits.
+        for k in 0..74 {
+            edge.extend([((1i128 << 53) + 1) << k, (((1i128 << 53) + 1) << k) + 1, (((1i128 << 53) + 3) << k) - 1, -(((1i128 << 53) + 1) << k)]);
+        }
+        for &x in &edge {
+            assert_eq!(super::i128_to_f64(x).to_bits(), (x as f64).to_bits(), "{x}");
+        }
+        for _ in 0..200_000 {
+            let x = ((next() as u128) << 64 | next() as u128) as i128 >> (next() % 127);
+            assert_eq!(super::i128_to_f64(x).to_bits(), (x as f64).to_bits(), "{x}");
+        }
+    }
+
     use super::*;
 
     /// Deterministic values over many decades, both signs.
