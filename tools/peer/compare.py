@@ -27,7 +27,7 @@ the halo outside it is an order of magnitude dimmer). Two figures:
   them, and it depends on R;
 * ring: the same median after the relative variance is pooled over each
   ring of one pixel width about the beam axis (the scene is radially
-  symmetric, so a ring's pixels share one variance; 6 to 130 pixels x R
+  symmetric, so a ring's pixels share one variance; 4 to 92 lit pixels x R
   replicas estimate it with the rare heavy scores included).
 
 CPU time to 5 % is given two ways: the issue's fit error = k / sqrt(CPU s)
@@ -135,7 +135,7 @@ def pixel_errors(imgs, lit):
       deviation / mean): the issue's "median per-pixel error", literally;
     ring:   the median of sqrt(relative variance pooled over the pixel's
       ring about the beam axis): the scene is radially symmetric, so a ring
-      of 6 to 130 pixels x R replicas estimates the variance that the
+      of 4 to 92 lit pixels x R replicas estimates the variance that the
       pixels of that ring share, rare heavy scores included;
     rms:    the root mean square of the replica RSDs."""
     a = np.array(imgs)
