@@ -10,6 +10,8 @@ use undique::engine::runner::OutputSink;
 use undique::engine::{render_with, ApertureSampling, Mode, RenderOptions, RenderResult};
 use undique::engine::result::Tally;
 use undique::scene::Scene;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// Per-history tallies of the time-integrated energy in a grid of image regions.
 struct Regions {
@@ -79,19 +81,33 @@ fn compare(label: &str, direct: &[Tally], n_direct: u64, sa: &[Tally], n_sa: u64
     checked
 }
 
-fn check_unbiased(label: &str, toml: &str, direct_photons: u64, sa_photons: u64) {
-    check_unbiased_with_seed(label, toml, direct_photons, sa_photons, 2);
+/// The direct-mode reference of a scene (seed 1), rendered once per test
+/// binary and shared by the tests that compare against it: variance
+/// reduction does not act in direct mode, so the tests that only change
+/// `[variance_reduction]` share one reference run.
+fn direct_reference(toml: &str, photons: u64) -> Arc<(RenderResult, Regions)> {
+    type Runs = Mutex<HashMap<(String, u64), Arc<OnceLock<Arc<(RenderResult, Regions)>>>>>;
+    static RUNS: OnceLock<Runs> = OnceLock::new();
+    let slot = RUNS.get_or_init(Default::default).lock().unwrap().entry((toml.to_string(), photons)).or_default().clone();
+    slot.get_or_init(|| Arc::new(run_mode(&scene(toml), Mode::Direct, photons, 1))).clone()
 }
 
-fn check_unbiased_with_seed(label: &str, toml: &str, direct_photons: u64, sa_photons: u64, sa_seed: u64) {
-    let sc = scene(toml);
-    let (d, d_regions) = run_mode(&sc, Mode::Direct, direct_photons, 1);
+fn check_unbiased(label: &str, toml: &str, direct_photons: u64, sa_photons: u64) {
+    check_unbiased_with_seed(label, toml, "", direct_photons, sa_photons, 2);
+}
+
+/// Direct mode on `toml` against the semi-analytic mode on `toml` with the
+/// `[variance_reduction]` table `vr` (empty: the defaults).
+fn check_unbiased_with_seed(label: &str, toml: &str, vr: &str, direct_photons: u64, sa_photons: u64, sa_seed: u64) {
+    let sc = scene(&format!("{toml}{vr}"));
+    let reference = direct_reference(toml, direct_photons);
+    let (d, d_regions) = (&reference.0, &reference.1);
     let (s, s_regions) = run_mode(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), sa_photons, sa_seed);
     assert!(compare(&format!("{label} bins"), &d.waveform_total, d.photons, &s.waveform_total, s.photons) >= 3);
     assert!(compare(&format!("{label} regions"), &d_regions.tallies, d.photons, &s_regions.tallies, s.photons) >= 3);
     compare(&format!("{label} total"), &d.received[..1], d.photons, &s.received[..1], s.photons);
     let per_order = |r: &RenderResult| r.received_by_order.iter().map(|o| o[0]).collect::<Vec<_>>();
-    compare(&format!("{label} orders"), &per_order(&d), d.photons, &per_order(&s), s.photons);
+    compare(&format!("{label} orders"), &per_order(d), d.photons, &per_order(&s), s.photons);
 }
 
 /// The compact fog scene of the demo, with a given optical depth, HG g and focus.
@@ -179,7 +195,7 @@ fn unbiased_for_a_strongly_forward_peaked_cloud() {
     // against this test's direct run. Against a 12·10⁶-photon direct run,
     // seeds 4–6 give 0.3, 0.1 and −0.3, and with the volume estimate off,
     // seeds 4–5 give 0.8 and 0.5. So it was a heavy-tailed draw, not a bias.
-    check_unbiased_with_seed("forward-peaked", &fog_scene(2.0, 0.97, 1.5, 0.0, 0.3), 6_000_000, 1_000_000, 3);
+    check_unbiased_with_seed("forward-peaked", &fog_scene(2.0, 0.97, 1.5, 0.0, 0.3), "", 6_000_000, 1_000_000, 3);
 }
 
 #[test]
@@ -200,10 +216,10 @@ fn unbiased_for_a_forward_peaked_mie_cloud() {
 /// so roulette and splitting fire all the time, and forced collisions.
 #[test]
 fn unbiased_with_receiver_bias_roulette_and_splitting() {
-    let toml = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3)
-        + "[variance_reduction]\nforced_collision = \"all\"\nroulette_below = 0.5\nsurvival_weight = 1.0\nsplit_above = 2.0\nreceiver_bias = 0.5\nreceiver_cone_deg = 20.0\n";
-    let sc = scene(&toml);
-    check_unbiased("biased + window", &toml, 6_000_000, 400_000);
+    let base = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3);
+    let vr = "[variance_reduction]\nforced_collision = \"all\"\nroulette_below = 0.5\nsurvival_weight = 1.0\nsplit_above = 2.0\nreceiver_bias = 0.5\nreceiver_cone_deg = 20.0\n";
+    let sc = scene(&format!("{base}{vr}"));
+    check_unbiased_with_seed("biased + window", &base, vr, 6_000_000, 400_000, 2);
     let r = run_mode(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), 20_000, 3).0;
     let c = r.variance_reduction;
     eprintln!("counts over 20k photons: {c:?}");
@@ -213,8 +229,8 @@ fn unbiased_with_receiver_bias_roulette_and_splitting() {
 /// All variance reduction off: the plain local estimate.
 #[test]
 fn unbiased_with_variance_reduction_off() {
-    let toml = fog_scene(3.0, 0.85, 1.5, 0.0, 0.3) + "[variance_reduction]\nforced_collision = \"off\"\nroulette_below = 0.0\nsplit_above = inf\nsurface_estimate = false\n";
-    check_unbiased("VR off", &toml, 6_000_000, 1_000_000);
+    let vr = "[variance_reduction]\nforced_collision = \"off\"\nroulette_below = 0.0\nsplit_above = inf\nsurface_estimate = false\n";
+    check_unbiased_with_seed("VR off", &fog_scene(3.0, 0.85, 1.5, 0.0, 0.3), vr, 6_000_000, 1_000_000, 2);
 }
 
 /// With variance reduction the energy budget closes exactly once the

@@ -210,10 +210,17 @@ pub fn build_slices(camera: &CameraModel, rim: &Rim, lut: &PhaseLut, a: DVec3, d
     }
     let mut cumulative = [0.0; SLICES];
     let mut acc = 0.0;
+    // C at the axis, where every slice of section 3.1 starts: looked up once.
+    let c_axis = if forward_axis { lut.cdf(0.0) } else { lut.cdf(PI) };
     for k in 0..SLICES {
         let (t0, t1) = theta[k];
         if t1 > t0 {
-            acc += (phi[k].1 - phi[k].0) * wedge_c(lut, forward_axis, t0, t1);
+            let c = if t0 == 0.0 {
+                if forward_axis { lut.cdf(t1) - c_axis } else { c_axis - lut.cdf(PI - t1) }
+            } else {
+                wedge_c(lut, forward_axis, t0, t1)
+            };
+            acc += (phi[k].1 - phi[k].0) * c;
         }
         cumulative[k] = acc;
     }

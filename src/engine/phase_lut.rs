@@ -69,11 +69,20 @@ impl PhaseLut {
     fn segment(&self, theta: f64) -> usize {
         let t = theta.clamp(0.0, PI);
         let cell = ((t / PI) * INDEX_CELLS as f64) as usize;
-        let mut i = self.start[cell.min(INDEX_CELLS)] as usize;
-        while i < NODES - 2 && self.theta[i + 1] <= t {
-            i += 1;
+        let cell = cell.min(INDEX_CELLS);
+        // The segment lies between this cell's first and the next cell's
+        // first; near 0 and π a cell holds many nodes, so bisect.
+        let lo = self.start[cell] as usize;
+        let hi = self.start[(cell + 1).min(INDEX_CELLS)] as usize;
+        if hi <= lo + 1 {
+            let mut i = lo;
+            while i < NODES - 2 && self.theta[i + 1] <= t {
+                i += 1;
+            }
+            return i;
         }
-        i
+        // The last segment in [lo, hi] whose start is ≤ t.
+        (lo + self.theta[lo + 1..=hi].partition_point(|&x| x <= t)).min(NODES - 2)
     }
 
     /// C(θ), piecewise linear.
