@@ -228,6 +228,7 @@ mod profile {
             ("rect fixed nonoise", rect(false, exact, false)),
             ("rect sweep nonoise", rect(false, exact, true)),
             ("rect sweep noise exact", rect(true, exact, true)),
+            ("rect fixed noise exact", rect(true, exact, false)),
             ("rect sweep noise gauss>=0", rect(true, NoiseModel::Gaussian { min_mean_e: 0.0 }, true)),
             ("rect sweep noise gauss>=20", rect(true, NoiseModel::Gaussian { min_mean_e: 20.0 }, true)),
             ("full exact", BenchCase::full(1000, PixelFormat::Mono12)),

@@ -4,6 +4,7 @@
 
 #![allow(clippy::neg_cmp_op_on_partial_ord)] // `!(x > 0.0)` is meant: it is true for NaN.
 
+use super::chain::{self, ChainParams};
 use super::noise::RowRng;
 use super::{ConfigError, OpticalParams, PixelFormat};
 
@@ -246,25 +247,46 @@ impl DetectorModel {
         }
     }
 
-    /// Energies (J) of one row → detector counts (f64, before quantization), in place.
+    /// The constants of the vectorized exact chain.
+    fn chain_params(&self) -> ChainParams {
+        ChainParams {
+            pe_per_j: self.pe_per_j,
+            dark_e: self.dark_e,
+            gain: self.gain,
+            shape_per_e: self.shape_per_e,
+            gamma_scale: self.gamma_scale,
+            full_well_e: self.full_well_e,
+            read_noise_e: self.read_noise_e,
+            counts_per_e: self.counts_per_e,
+            black_level_counts: self.black_level_counts,
+        }
+    }
+
+    /// Energies (J) of one row → detector counts (f64, before quantization) in `out`.
     #[inline]
-    pub(super) fn apply(&self, row_vals: &mut [f64], frame_id: u64, row: u64) {
+    pub(super) fn apply(&self, energy: &[f64], out: &mut [f64], frame_id: u64, row: u64) {
         if !self.noise {
-            for v in row_vals.iter_mut() {
-                let e = self.gain * (*v * self.pe_per_j + self.dark_e);
-                *v = if e < self.full_well_e { e } else { self.full_well_e } * self.counts_per_e + self.black_level_counts;
-            }
-            return;
+            out.copy_from_slice(energy);
+            self.expected_counts(out);
+        } else if self.gauss_min_e.is_infinite() {
+            chain::exact_row(&self.chain_params(), energy, out, self.seed, frame_id, row);
+        } else {
+            out.copy_from_slice(energy);
+            self.gaussian_row(out, frame_id, row);
         }
+    }
+
+    /// Energies (J) → noise-free counts, in place.
+    pub(super) fn expected_counts(&self, row_vals: &mut [f64]) {
+        for v in row_vals.iter_mut() {
+            let e = self.gain * (*v * self.pe_per_j + self.dark_e);
+            *v = if e < self.full_well_e { e } else { self.full_well_e } * self.counts_per_e + self.black_level_counts;
+        }
+    }
+
+    /// `NoiseModel::Gaussian`: energies → counts in place, exact below the threshold.
+    fn gaussian_row(&self, row_vals: &mut [f64], frame_id: u64, row: u64) {
         let mut rng = RowRng::new(self.seed, frame_id, row);
-        if self.gauss_min_e.is_infinite() {
-            for v in row_vals.iter_mut() {
-                let mu = *v * self.pe_per_j + self.dark_e;
-                let e = self.exact_charge(&mut rng, mu);
-                *v = self.read_out(&mut rng, e);
-            }
-            return;
-        }
         for v in row_vals.iter_mut() {
             let mu = *v * self.pe_per_j + self.dark_e;
             let e = if mu >= self.gauss_min_e {

@@ -20,7 +20,12 @@
 //! 3. per pixel: gated energy (J) = Σ weight · plane value, read as
 //!    contiguous streams over the pixels;
 //! 4. detector model (photoelectrons, shot noise, gain with excess noise,
-//!    dark current, full well, read noise, counts, ADC) and pixel encoding.
+//!    dark current, full well, read noise, counts, ADC; the exact noise four
+//!    pixels at a time, see `chain`) and pixel encoding.
+//!
+//! Step 3's energies are kept for the next frame: while the gate, the
+//! analyzer and the rows stay (a fixed gate, as `serve` runs by default),
+//! a frame costs its noise and encoding only.
 //!
 //! The laser pulse's time profile is already inside the cube (the engine
 //! emits each photon at a time drawn from the pulse shape), so the gated
@@ -31,11 +36,14 @@
 
 pub mod bench;
 pub mod cache;
+mod chain;
 pub mod detector;
 pub mod gate;
+mod lanes;
 pub mod library;
 pub mod noise;
 mod planes;
+mod poisson_table;
 pub mod range;
 pub mod sweep;
 pub mod synthetic;
@@ -249,10 +257,24 @@ pub struct Sensor {
     range: range::RangeImage,
     default_gate: GateSpec,
     default_analyzer: Analyzer,
-    /// Energies of one block of rows, reused by every frame.
-    scratch: Vec<f64>,
+    /// Gated energies (J) of the last frame's gate on the rows of its region
+    /// of interest, reused while the gate stays (the frames of a fixed gate
+    /// differ by their noise only).
+    energy: Vec<f64>,
+    energy_key: Option<EnergyKey>,
+    /// Counts of one row.
+    row_counts: Vec<f64>,
     roi: Roi,
-    rows_per_block: usize,
+}
+
+/// What the cached energies were computed for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct EnergyKey {
+    gate: GateSpec,
+    /// First row of the analyzer's Mueller matrix, as bits (exact equality).
+    mueller_bits: [u64; 4],
+    /// First row and number of rows.
+    rows: (usize, usize),
 }
 
 impl Sensor {
@@ -306,13 +328,13 @@ impl Sensor {
             return Err(ConfigError::Optics { field: "pulse_center_s", value: optics.pulse_center_s });
         }
         let planes = build_planes(cube, pixels, bins);
-        let rows_per_block = (BLOCK_PIXELS / width).max(1);
         let v = crate::scene::C_VACUUM_M_PER_S / optics.refractive_index;
         let window_end_s = time_bins.start_s + bins as f64 * time_bins.bin_width_s;
         let max_range_m = 0.5 * v * (window_end_s - optics.pulse_center_s);
         let range_config = RangeConfig { scale_mm: range::scale_for_max_range(max_range_m), ..RangeConfig::default() };
         let range = range::compute(&planes, pixels, &time_bins, &optics, &detector, &range_config);
         noise::warm_up();
+        let _ = poisson_table::tables();
         Ok(Sensor {
             width,
             height,
@@ -326,9 +348,10 @@ impl Sensor {
             range,
             default_gate: GateSpec::default(),
             default_analyzer: Analyzer::default(),
-            scratch: vec![0.0; rows_per_block * width],
+            energy: vec![0.0; pixels],
+            energy_key: None,
+            row_counts: vec![0.0; width],
             roi: Roi { offset_x: 0, offset_y: 0, width, height },
-            rows_per_block,
         })
     }
 
@@ -429,7 +452,7 @@ impl Sensor {
     pub fn memory_bytes(&self) -> usize {
         self.planes.len() * std::mem::size_of::<f64>()
             + self.range.mm.len() * 2
-            + (self.range.m.len() + self.range.intensity_j.len() + self.scratch.len()) * 8
+            + (self.range.m.len() + self.range.intensity_j.len() + self.energy.len() + self.row_counts.len()) * 8
     }
 
     /// Noise-free energy per pixel (J) received in `gate` through `analyzer`.
@@ -475,26 +498,39 @@ impl Sensor {
             }
             return Ok(());
         }
-        let streams = self.streams(&gate::taps(gate, &self.time_bins), analyzer);
+        self.update_energy(gate, analyzer);
         let model = DetectorModel::new(&self.detector, &self.optics, gate.integral_s(), self.noise_model);
         let joules = format == PixelFormat::Float32 && self.float_units == Float32Units::Joules;
-        let mut row0 = oy;
-        while row0 < oy + rh {
-            let rows = self.rows_per_block.min(oy + rh - row0);
-            let e = &mut self.scratch[..rows * w];
-            accumulate(&self.planes, &streams, row0 * w, e);
-            for r in 0..rows {
-                let row = row0 + r;
-                let seg = &mut e[r * w..(r + 1) * w];
-                if !joules {
-                    model.apply(seg, frame_id, row as u64);
-                }
-                let dst = &mut out[(row - oy) * rw * bpp..(row - oy + 1) * rw * bpp];
-                model.encode(format, &seg[ox..ox + rw], dst);
+        for row in oy..oy + rh {
+            let energy = &self.energy[row * w..(row + 1) * w];
+            let dst = &mut out[(row - oy) * rw * bpp..(row - oy + 1) * rw * bpp];
+            if joules {
+                model.encode(format, &energy[ox..ox + rw], dst);
+            } else {
+                model.apply(energy, &mut self.row_counts, frame_id, row as u64);
+                model.encode(format, &self.row_counts[ox..ox + rw], dst);
             }
-            row0 += rows;
         }
         Ok(())
+    }
+
+    /// Makes `self.energy` hold the gated energies of `gate` through
+    /// `analyzer` on the rows of the region of interest; nothing to do when
+    /// the last frame had the same gate, analyzer and rows (a fixed gate).
+    fn update_energy(&mut self, gate: &GateSpec, analyzer: &Analyzer) {
+        let m = analyzer_mueller(analyzer)[0];
+        let key = EnergyKey { gate: *gate, mueller_bits: m.map(f64::to_bits), rows: (self.roi.offset_y, self.roi.height) };
+        if self.energy_key == Some(key) {
+            return;
+        }
+        let streams = self.streams(&gate::taps(gate, &self.time_bins), analyzer);
+        let w = self.width;
+        let rows = &mut self.energy[key.rows.0 * w..(key.rows.0 + key.rows.1) * w];
+        let p0 = key.rows.0 * w;
+        for (b, chunk) in rows.chunks_mut(BLOCK_PIXELS).enumerate() {
+            accumulate(&self.planes, &streams, p0 + b * BLOCK_PIXELS, chunk);
+        }
+        self.energy_key = Some(key);
     }
 
     /// Writes the range image (`Coord3dC16` layout) into `out`.
@@ -545,7 +581,7 @@ impl Sensor {
         let joules = format == PixelFormat::Float32 && self.float_units == Float32Units::Joules;
         let mut buf = self.range.intensity_j.clone();
         if !joules {
-            model.apply(&mut buf, 0, 0);
+            model.expected_counts(&mut buf);
         }
         model.encode(format, &buf, out);
         Ok(())

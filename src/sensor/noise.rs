@@ -1,61 +1,97 @@
-//! Deterministic per-frame random numbers and the samplers of the detector
-//! model (normal, Poisson, gamma), written here so that nothing allocates and
-//! the stream of numbers is fixed by (seed, frame id, row) alone.
+//! Deterministic per-frame random numbers and the scalar samplers of the
+//! detector model (normal, Poisson, gamma), written here so that nothing
+//! allocates and the stream of numbers is fixed by (seed, frame id, row)
+//! alone.
 //!
-//! Generator: PCG-64 (`rand_pcg::Pcg64`, XSL-RR 128/64) with
-//! `stream = frame id` and a 128-bit state mixed by SplitMix64 from
-//! (seed, frame id, row). The frame id also enters the state because PCG
-//! streams that differ only in their increment can be correlated.
-//! Each image row has its own generator, so rows could be rendered in
-//! parallel without changing a single output value.
+//! Generator: xoshiro256++ (Blackman & Vigna 2019). Each image row of each
+//! frame has its own set of generators, seeded by SplitMix64 from a key
+//! mixed from (seed, frame id, row) ([`row_words`]): four vector lanes for
+//! the vectorized detector chain (`chain`) and one scalar [`RowRng`] for
+//! its rare slow paths and for the Gaussian noise model. Rows can thus be
+//! rendered in any order, or in parallel, without changing a single output
+//! value.
+//!
+//! The uniforms are `k · 2⁻⁵²` from the top 52 bits of a draw (`lanes::unit`),
+//! the same in the scalar and vector code.
 
-use rand::Rng;
-use rand_pcg::Pcg64;
+use super::lanes::{floor, unit, unit_open};
 use std::sync::OnceLock;
 
 pub use crate::engine::source::splitmix64;
 
-/// The random number source of one row of one frame.
+/// Words of the generators of one row: 16 for the four lanes of the
+/// vector chain, then 4 for the row's scalar [`RowRng`].
+pub const ROW_WORDS: usize = 20;
+
+/// The SplitMix64 sequence of the row's key, (seed, frame id, row) mixed
+/// (the frame id and the row enter through separate rounds, so that no two
+/// (frame, row) pairs share a key by a simple collision of XORs).
+pub fn row_words(seed: u64, frame_id: u64, row: u64) -> [u64; ROW_WORDS] {
+    let h1 = splitmix64(seed ^ 0x5eed_0f5e_2503_a11c);
+    let h2 = splitmix64(h1 ^ frame_id);
+    let key = splitmix64(h2 ^ row.wrapping_mul(0xd6e8_feb8_6659_fd93));
+    std::array::from_fn(|i| splitmix64(key.wrapping_add((i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))))
+}
+
+/// A scalar random number source: xoshiro256++ with the row's last four words.
 pub struct RowRng {
-    rng: Pcg64,
+    s: [u64; 4],
     z: &'static Ziggurat,
 }
 
 impl RowRng {
+    /// The scalar generator of `row` of `frame_id`.
     pub fn new(seed: u64, frame_id: u64, row: u64) -> Self {
-        let h1 = splitmix64(seed ^ 0x5eed_0f5e_2503_a11c);
-        let h2 = splitmix64(h1 ^ frame_id);
-        let h3 = splitmix64(h2 ^ row.wrapping_mul(0xd6e8_feb8_6659_fd93));
-        let state = ((h2 as u128) << 64) | h3 as u128;
-        RowRng { rng: Pcg64::new(state, frame_id as u128), z: ziggurat() }
+        Self::from_words(&row_words(seed, frame_id, row))
+    }
+
+    /// The scalar generator of a row whose words are `w`.
+    pub fn from_words(w: &[u64; ROW_WORDS]) -> Self {
+        RowRng { s: [w[16], w[17], w[18], w[19]], z: ziggurat() }
     }
 
     #[inline(always)]
     pub fn next_u64(&mut self) -> u64 {
-        self.rng.next_u64()
+        let [s0, s1, s2, s3] = self.s;
+        let out = s0.wrapping_add(s3).rotate_left(23).wrapping_add(s0);
+        let t = s1 << 17;
+        let s2 = s2 ^ s0;
+        let s3 = s3 ^ s1;
+        let s1 = s1 ^ s2;
+        let s0 = s0 ^ s3;
+        self.s = [s0, s1, s2 ^ t, s3.rotate_left(45)];
+        out
     }
 
-    /// Uniform on [0, 1), 53 bits.
+    /// Uniform on [0, 1), 52 bits.
     #[inline(always)]
     pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+        unit(self.next_u64())
     }
 
     /// Uniform on (0, 1): safe for `ln`.
     #[inline(always)]
     pub fn uniform_open(&mut self) -> f64 {
-        ((self.next_u64() >> 11) as f64 + 0.5) * (1.0 / (1u64 << 53) as f64)
+        unit_open(self.next_u64())
     }
 
     /// Standard normal deviate (ziggurat, 128 layers; Marsaglia & Tsang 2000,
-    /// with the layer index and the abscissa drawn from disjoint bits). The
-    /// 98.8 % case is inline; wedges and the tail are out of line.
+    /// with the layer index (bits 0…6), the sign (bit 7) and the abscissa
+    /// (bits 12…63) drawn from disjoint bits). The 98.8 % case is inline;
+    /// wedges and the tail are out of line.
     #[inline(always)]
     pub fn normal(&mut self) -> f64 {
         let bits = self.next_u64();
+        self.normal_from(bits)
+    }
+
+    /// The normal deviate whose first draw is `bits` (further draws, when the
+    /// ziggurat needs them, come from this generator): how the vector chain
+    /// finishes a lane that left its layer's core.
+    #[inline(always)]
+    pub fn normal_from(&mut self, bits: u64) -> f64 {
         let i = (bits & 0x7f) as usize;
-        let u = (bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64);
-        let x = u * self.z.x[i];
+        let x = unit(bits) * self.z.x[i];
         if x < self.z.x[i + 1] {
             return if bits & 0x80 != 0 { -x } else { x };
         }
@@ -90,7 +126,7 @@ impl RowRng {
             // Rejected: a new draw.
             bits = self.next_u64();
             let i = (bits & 0x7f) as usize;
-            x = (bits >> 11) as f64 * (1.0 / (1u64 << 53) as f64) * z.x[i];
+            x = unit(bits) * z.x[i];
         }
     }
 
@@ -175,21 +211,6 @@ impl RowRng {
     }
 }
 
-/// ⌊x⌋ without a libm call (baseline x86-64 has no rounding instruction);
-/// NaN and values beyond ±2⁶³ are passed through unchanged.
-#[inline(always)]
-fn floor(x: f64) -> f64 {
-    if !(x.abs() < 9.0e18) {
-        return x;
-    }
-    let t = x as i64 as f64;
-    if t > x {
-        t - 1.0
-    } else {
-        t
-    }
-}
-
 /// ln k! for whole `k ≥ 0` (table below 256, Stirling series above).
 pub fn ln_factorial(k: f64) -> f64 {
     if k < 256.0 {
@@ -201,7 +222,8 @@ pub fn ln_factorial(k: f64) -> f64 {
     (x - 0.5) * x.ln() - x + 0.918_938_533_204_672_8 + inv * (1.0 / 12.0 - inv2 * (1.0 / 360.0 - inv2 / 1260.0))
 }
 
-fn ln_factorial_table() -> &'static [f64; 256] {
+/// ln k! for k < 256.
+pub(super) fn ln_factorial_table() -> &'static [f64; 256] {
     static T: OnceLock<[f64; 256]> = OnceLock::new();
     T.get_or_init(|| {
         let mut t = [0.0; 256];
@@ -226,18 +248,19 @@ fn inverse_table() -> &'static [f64; INV_TABLE] {
     })
 }
 
-const ZIG_LAYERS: usize = 128;
+/// Layers of the ziggurat.
+pub(super) const ZIG_LAYERS: usize = 128;
 const ZIG_R: f64 = 3.442_619_855_899;
 const ZIG_V: f64 = 9.912_563_035_262_17e-3;
 
-struct Ziggurat {
+pub(super) struct Ziggurat {
     /// Layer right edges, x\[0\] = V/f(R) (base strip incl. tail), x\[1\] = R, …, x\[128\] = 0.
-    x: [f64; ZIG_LAYERS + 1],
+    pub(super) x: [f64; ZIG_LAYERS + 1],
     /// f(x\[i\]) with f(x) = exp(−x²/2).
     f: [f64; ZIG_LAYERS + 1],
 }
 
-fn ziggurat() -> &'static Ziggurat {
+pub(super) fn ziggurat() -> &'static Ziggurat {
     static Z: OnceLock<Ziggurat> = OnceLock::new();
     Z.get_or_init(|| {
         let f = |x: f64| (-0.5 * x * x).exp();
@@ -352,14 +375,6 @@ mod tests {
     }
 
     #[test]
-    fn floor_matches_std() {
-        for &x in &[0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 2.999, -2.999, 1e15 + 0.5, -1e15 - 0.5, 1e300, -1e300, f64::INFINITY] {
-            assert_eq!(floor(x), x.floor(), "{x}");
-        }
-        assert!(floor(f64::NAN).is_nan());
-    }
-
-    #[test]
     fn ln_factorial_matches_sum() {
         let mut s = 0.0;
         for k in 1..1000u32 {
@@ -371,6 +386,8 @@ mod tests {
 
     #[test]
     fn rows_and_frames_differ() {
+        assert_eq!(row_words(1, 1, 0), row_words(1, 1, 0));
+        assert_ne!(row_words(1, 1, 0)[0], row_words(1, 0, 1)[0]);
         let a = RowRng::new(1, 1, 0).next_u64();
         assert_ne!(a, RowRng::new(1, 2, 0).next_u64());
         assert_ne!(a, RowRng::new(1, 1, 1).next_u64());

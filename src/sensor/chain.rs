@@ -1,0 +1,417 @@
+//! The exact detector chain of one image row (`NoiseModel::Exact`), four
+//! pixels at a time: Poisson photoelectrons, gamma gain, full well, read
+//! noise and conversion to counts, with the statistics of `docs/sensor.md`.
+//!
+//! Every stage runs the common case of its sampler in vector lanes
+//! ([`Lanes`]) and hands the few lanes that its fast path cannot decide to
+//! the scalar samplers of `noise` / `poisson_table`, which finish them
+//! exactly from the same random bits (a rejection sampler is never
+//! restarted on a candidate it has not rejected, so nothing is biased). A
+//! stage draws random numbers only for vectors that hold a pixel it
+//! concerns. Per vector of four pixels:
+//!
+//! 1. **Poisson, μ < 10**: alias tables on a grid of means (`poisson_table`),
+//!    one draw.
+//! 2. **Poisson, μ ≥ 10**: Hörmann's transformed rejection with squeeze
+//!    (PTRS, Hörmann 1993), two draws; the squeeze decides most candidates,
+//!    the exact log test (`lanes::ln`) the others, rejections restart in
+//!    scalar code.
+//! 3. **Gain**, n ≥ 1: Marsaglia & Tsang (2000) for Gamma(n/(F − 1)), a
+//!    ziggurat normal and a uniform per candidate. Their squeeze
+//!    `u < 1 − 0.0331 x⁴` first; then, instead of `ln u < B`, the bounds
+//!    `ln u ≤ u − 1` (accept when `u − 1 < B`) and, for B ≤ 0, `e^B ≤ 1 + B +
+//!    B²/2` (reject when `u ≥ 1 + B + B²/2`), which leave a band of width
+//!    ≈ B²/2 to the exact scalar test. Normals outside their ziggurat
+//!    layer, shapes below 1 and rejections go to scalar code.
+//! 4. **Read-out**: full well, ziggurat read noise, counts.
+//!
+//! The random numbers of a row come from [`row_words`]: four xoshiro256++
+//! lanes for the vector code and one scalar [`RowRng`] for the scalar
+//! finishing, drawn in a fixed order, so a row is a pure function of (seed,
+//! frame id, row, energies). Both backends (AVX2 and portable) give the
+//! same bits.
+
+#![allow(clippy::neg_cmp_op_on_partial_ord)] // `!(x > 0.0)` is meant: it is true for NaN.
+
+use super::lanes::{ln, unit_open, LaneRng, Lanes, Portable, LANES};
+use super::noise::{ln_factorial_table, row_words, ziggurat, RowRng, ROW_WORDS};
+use super::poisson_table::{self, COLUMNS, COLUMN_MASK, DELTA_BITS, GRID, MEANS, MU_TABLE_MAX, TAIL, THRESHOLD_MASK};
+
+/// Largest mean the chain takes, 2⁶⁰ primary electrons (far beyond any
+/// full well; it keeps every count an exact whole f64).
+pub(super) const MU_CAP: f64 = 1_152_921_504_606_846_976.0;
+
+/// The detector constants of one frame.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct ChainParams {
+    /// Photoelectrons per joule.
+    pub(super) pe_per_j: f64,
+    /// Dark electrons in the gate.
+    pub(super) dark_e: f64,
+    pub(super) gain: f64,
+    /// Gamma shape per primary electron, 1/(F − 1); 0 when F = 1.
+    pub(super) shape_per_e: f64,
+    /// Gamma scale, G·(F − 1).
+    pub(super) gamma_scale: f64,
+    pub(super) full_well_e: f64,
+    pub(super) read_noise_e: f64,
+    pub(super) counts_per_e: f64,
+    pub(super) black_level_counts: f64,
+}
+
+/// Counts of one row: `out[i]` from the gated energy `energy[i]` (J).
+pub(super) fn exact_row(p: &ChainParams, energy: &[f64], out: &mut [f64], seed: u64, frame_id: u64, row: u64) {
+    let words = row_words(seed, frame_id, row);
+    #[cfg(target_arch = "x86_64")]
+    if let Some(v) = super::lanes::Avx2::detect() {
+        #[target_feature(enable = "avx2")]
+        fn avx2(v: super::lanes::Avx2, p: &ChainParams, energy: &[f64], out: &mut [f64], words: &[u64; ROW_WORDS]) {
+            run(v, p, energy, out, words)
+        }
+        // SAFETY: `v` exists only on a CPU with AVX2.
+        unsafe { avx2(v, p, energy, out, &words) };
+        return;
+    }
+    run(Portable, p, energy, out, &words)
+}
+
+/// [`exact_row`] on the portable backend whatever the CPU (tests).
+#[cfg(test)]
+pub(super) fn exact_row_portable(p: &ChainParams, energy: &[f64], out: &mut [f64], seed: u64, frame_id: u64, row: u64) {
+    run(Portable, p, energy, out, &row_words(seed, frame_id, row))
+}
+
+/// The generators of a row.
+struct Rngs<V: Lanes> {
+    lanes: LaneRng<V>,
+    scalar: RowRng,
+}
+
+#[inline(always)]
+fn run<V: Lanes>(v: V, p: &ChainParams, energy: &[f64], out: &mut [f64], words: &[u64; ROW_WORDS]) {
+    assert_eq!(energy.len(), out.len(), "one count per energy");
+    let mut r = Rngs { lanes: LaneRng::new(v, words[..16].try_into().expect("16 lane words")), scalar: RowRng::from_words(words) };
+    let mut e_chunks = energy.chunks_exact(LANES);
+    let mut o_chunks = out.chunks_exact_mut(LANES);
+    for (e, o) in (&mut e_chunks).zip(&mut o_chunks) {
+        let counts = pixels(v, p, v.load(e.try_into().expect("four lanes")), 0xf, &mut r);
+        v.store(counts, o.try_into().expect("four lanes"));
+    }
+    let (e, o) = (e_chunks.remainder(), o_chunks.into_remainder());
+    if !e.is_empty() {
+        let mut q = [0.0; LANES];
+        q[..e.len()].copy_from_slice(e);
+        v.store(pixels(v, p, v.load(&q), (1 << e.len()) - 1, &mut r), &mut q);
+        o.copy_from_slice(&q[..e.len()]);
+    }
+}
+
+/// Counts of four pixels from their energies; `real` marks the lanes that
+/// are pixels (the others are padding: computed, never finished in scalar code).
+#[inline(always)]
+fn pixels<V: Lanes>(v: V, p: &ChainParams, energy: V::F, real: u32, r: &mut Rngs<V>) -> V::F {
+    let m = v.add(v.mul(energy, v.splat(p.pe_per_j)), v.splat(p.dark_e));
+    // NaN and negative means give no electrons.
+    let zero = v.splat(0.0);
+    let mu = v.select(v.lt(zero, m), v.select(v.lt(m, v.splat(MU_CAP)), m, v.splat(MU_CAP)), zero);
+    let n = poisson(v, mu, real, r);
+    let charge = gain(v, p, n, real, r);
+    read_out(v, p, charge, real, r)
+}
+
+#[inline(always)]
+fn store_u<V: Lanes>(v: V, x: V::U) -> [u64; LANES] {
+    let mut o = [0; LANES];
+    v.u_store(x, &mut o);
+    o
+}
+
+#[inline(always)]
+fn store_f<V: Lanes>(v: V, x: V::F) -> [f64; LANES] {
+    let mut o = [0.0; LANES];
+    v.store(x, &mut o);
+    o
+}
+
+/// Stages 1 and 2: photoelectrons of means `mu`.
+#[inline(always)]
+fn poisson<V: Lanes>(v: V, mu: V::F, real: u32, r: &mut Rngs<V>) -> V::F {
+    let small = v.lt(mu, v.splat(MU_TABLE_MAX));
+    let small_bits = v.bits(small) & real;
+    let large_bits = !v.bits(small) & real;
+    let mut n = v.splat(0.0);
+    if small_bits != 0 {
+        let bits = r.lanes.next(v);
+        let (k, ok) = poisson_table_lanes(v, mu, bits);
+        n = v.select(small, k, n);
+        let failed = !v.bits(ok) & small_bits;
+        if failed != 0 {
+            n = v.load(&finish_small(store_f(v, n), store_f(v, mu), store_u(v, bits), failed, &mut r.scalar));
+        }
+    }
+    if large_bits != 0 {
+        let (bu, bv) = (r.lanes.next(v), r.lanes.next(v));
+        let (k, ok) = ptrs_lanes(v, mu, bu, bv, large_bits);
+        n = v.select(small, n, k);
+        let failed = !v.bits(ok) & large_bits;
+        if failed != 0 {
+            n = v.load(&finish_large(store_f(v, n), store_f(v, mu), failed, &mut r.scalar));
+        }
+    }
+    n
+}
+
+/// Stage 1 in lanes (see `poisson_table` for the bits): the count and
+/// whether the draw's bits alone decided it.
+#[inline(always)]
+fn poisson_table_lanes<V: Lanes>(v: V, mu: V::F, bits: V::U) -> (V::F, V::M) {
+    let one = v.splat(1.0);
+    let y = v.mul(mu, v.splat(GRID));
+    let g = v.floor(y);
+    let delta = v.mul(v.sub(y, g), v.splat(1.0 / GRID));
+    // Lanes of larger means (their result is not used) read grid point 0.
+    let g = v.select(v.lt(g, v.splat(MEANS as f64)), g, v.splat(0.0));
+    let col = v.small_to_f(v.u_and(bits, v.u_splat(COLUMN_MASK)));
+    let entry = v.gather_u(&poisson_table::tables().entries, v.add(v.mul(g, v.splat(COLUMNS as f64)), col));
+    let threshold = v.small_to_f(v.u_and(entry, v.u_splat(THRESHOLD_MASK)));
+    let alias = v.small_to_f(v.u_shr::<40>(entry));
+    let t32 = v.small_to_f(v.u_shr::<32>(bits));
+    let below = v.lt(t32, threshold);
+    let decided = v.or(below, v.lt(threshold, t32));
+    let k = v.select(below, col, alias);
+    let delta_bits = v.small_to_f(v.u_and(v.u_shr::<5>(bits), v.u_splat((1 << DELTA_BITS) - 1)));
+    let delta_zero = v.le(v.add(delta_bits, one), v.mul(v.sub(one, delta), v.splat((1u64 << DELTA_BITS) as f64)));
+    (k, v.and(v.and(decided, delta_zero), v.lt(k, v.splat(TAIL as f64))))
+}
+
+#[cold]
+#[inline(never)]
+fn finish_small(mut n: [f64; LANES], mu: [f64; LANES], bits: [u64; LANES], mut failed: u32, rng: &mut RowRng) -> [f64; LANES] {
+    while failed != 0 {
+        let l = failed.trailing_zeros() as usize;
+        n[l] = poisson_table::sample(mu[l], bits[l], rng);
+        failed &= failed - 1;
+    }
+    n
+}
+
+/// ln k! in lanes for whole `0 ≤ k < 2⁵²`: the table below 256, Stirling's
+/// series above (as `noise::ln_factorial`); `lanes` marks the lanes that count.
+#[inline(always)]
+fn ln_factorial_lanes<V: Lanes>(v: V, k: V::F, lanes: u32) -> V::F {
+    let in_table = v.lt(k, v.splat(256.0));
+    let table = v.gather(ln_factorial_table(), v.select(in_table, k, v.splat(0.0)));
+    if v.bits(in_table) & lanes == lanes {
+        return table;
+    }
+    let x = v.add(k, v.splat(1.0));
+    let inv = v.div(v.splat(1.0), x);
+    let inv2 = v.mul(inv, inv);
+    let series = v.mul(inv, v.sub(v.splat(1.0 / 12.0), v.mul(inv2, v.sub(v.splat(1.0 / 360.0), v.div(inv2, v.splat(1260.0))))));
+    let stirling = v.add(v.add(v.sub(v.mul(v.sub(x, v.splat(0.5)), ln(v, x)), x), v.splat(0.918_938_533_204_672_8)), series);
+    v.select(in_table, table, stirling)
+}
+
+/// Stage 2 in lanes: PTRS (Hörmann 1993, "The transformed rejection method
+/// for generating Poisson random variables", constants as in his paper and
+/// in `RowRng::poisson`): the candidate and whether it was accepted; `lanes`
+/// marks the lanes that count.
+#[inline(always)]
+fn ptrs_lanes<V: Lanes>(v: V, mu: V::F, bu: V::U, bv: V::U, lanes: u32) -> (V::F, V::M) {
+    let slam = v.sqrt(mu);
+    let b = v.add(v.splat(0.931), v.mul(v.splat(2.53), slam));
+    let a = v.add(v.splat(-0.059), v.mul(v.splat(0.02483), b));
+    let vr = v.sub(v.splat(0.9277), v.div(v.splat(3.6224), v.sub(b, v.splat(2.0))));
+    let u = v.sub(v.unit_open(bu), v.splat(0.5));
+    let vv = v.unit_open(bv);
+    let us = v.sub(v.splat(0.5), v.abs(u));
+    let k = v.floor(v.add(v.add(v.mul(v.add(v.div(v.mul(v.splat(2.0), a), us), b), u), mu), v.splat(0.43)));
+    let squeeze = v.and(v.le(v.splat(0.07), us), v.le(vv, vr));
+    if v.bits(squeeze) & lanes == lanes {
+        return (k, squeeze);
+    }
+    // The exact test: ln(v · α⁻¹ / (a/us² + b)) ≤ −μ + k ln μ − ln k!.
+    let k_ok = v.le(v.splat(0.0), k);
+    let quick_reject = v.and(v.lt(us, v.splat(0.013)), v.lt(us, vv));
+    let kc = v.select(k_ok, k, v.splat(0.0));
+    let inv_alpha = v.add(v.splat(1.1239), v.div(v.splat(1.1328), v.sub(b, v.splat(3.4))));
+    let lhs = ln(v, v.div(v.mul(vv, inv_alpha), v.add(v.div(a, v.mul(us, us)), b)));
+    let rhs = v.sub(v.sub(v.mul(kc, ln(v, mu)), mu), ln_factorial_lanes(v, kc, lanes & !v.bits(squeeze)));
+    let exact = v.and_not(v.and(k_ok, v.le(lhs, rhs)), quick_reject);
+    (k, v.or(squeeze, exact))
+}
+
+/// Lanes PTRS rejected: new candidates in scalar code.
+#[cold]
+#[inline(never)]
+fn finish_large(mut n: [f64; LANES], mu: [f64; LANES], mut failed: u32, rng: &mut RowRng) -> [f64; LANES] {
+    while failed != 0 {
+        let l = failed.trailing_zeros() as usize;
+        n[l] = rng.poisson(mu[l]);
+        failed &= failed - 1;
+    }
+    n
+}
+
+/// The ziggurat's fast path in lanes (as `RowRng::normal_from`): the
+/// deviate and whether it is final.
+#[inline(always)]
+fn normal_lanes<V: Lanes>(v: V, bits: V::U) -> (V::F, V::M) {
+    let edges = &ziggurat().x;
+    let x = v.mul(v.unit(bits), v.gather_7bit::<0>(edges, bits));
+    let inside = v.lt(x, v.gather_7bit::<1>(edges, bits));
+    // Bit 7 → the sign bit.
+    let sign = v.u_shl::<56>(v.u_and(bits, v.u_splat(0x80)));
+    (v.f_of_bits(v.u_xor(v.bits_of_f(x), sign)), inside)
+}
+
+/// Stage 3: the charge after the gain.
+#[inline(always)]
+fn gain<V: Lanes>(v: V, p: &ChainParams, n: V::F, real: u32, r: &mut Rngs<V>) -> V::F {
+    if !(p.shape_per_e > 0.0) {
+        // F = 1: a noiseless gain.
+        return v.mul(n, v.splat(p.gain));
+    }
+    let one = v.splat(1.0);
+    let lit = v.le(one, n);
+    let lit_bits = v.bits(lit) & real;
+    if lit_bits == 0 {
+        return v.splat(0.0);
+    }
+    let shape = v.mul(n, v.splat(p.shape_per_e));
+    let (bz, bu) = (r.lanes.next(v), r.lanes.next(v));
+    let d = v.sub(shape, v.splat(1.0 / 3.0));
+    let c = v.div(one, v.sqrt(v.mul(v.splat(9.0), d)));
+    let (x, inside) = normal_lanes(v, bz);
+    let t = v.add(one, v.mul(c, x));
+    let cube = v.mul(v.mul(t, t), t);
+    let u = v.unit_open(bu);
+    let x2 = v.mul(x, x);
+    let candidate = v.and(v.and(inside, v.le(one, shape)), v.lt(v.splat(0.0), t));
+    let squeeze = v.lt(u, v.sub(one, v.mul(v.mul(v.splat(0.0331), x2), x2)));
+    let mut ok = v.and(candidate, squeeze);
+    if v.bits(v.and_not(candidate, squeeze)) & lit_bits != 0 {
+        // B = x²/2 + d(1 − v + ln v); ln u ≤ u − 1 < B accepts.
+        let bound = v.add(v.mul(v.splat(0.5), x2), v.mul(d, v.add(v.sub(one, cube), ln(v, cube))));
+        ok = v.or(ok, v.and(candidate, v.lt(v.sub(u, one), bound)));
+    }
+    let charge = v.select(ok, v.mul(v.mul(d, cube), v.splat(p.gamma_scale)), v.splat(0.0));
+    let failed = !v.bits(ok) & lit_bits;
+    if failed != 0 {
+        return v.load(&finish_gain(p, store_f(v, charge), store_f(v, shape), store_u(v, bz), store_u(v, bu), failed, &mut r.scalar));
+    }
+    charge
+}
+
+#[cold]
+#[inline(never)]
+fn finish_gain(p: &ChainParams, mut charge: [f64; LANES], shape: [f64; LANES], bz: [u64; LANES], bu: [u64; LANES], mut failed: u32, rng: &mut RowRng) -> [f64; LANES] {
+    while failed != 0 {
+        let l = failed.trailing_zeros() as usize;
+        charge[l] = gamma_from(rng, shape[l], bz[l], bu[l]) * p.gamma_scale;
+        failed &= failed - 1;
+    }
+    charge
+}
+
+/// Gamma(shape) whose first Marsaglia–Tsang candidate is the normal of the
+/// draw `bz` and the uniform of `bu` (shapes below 1: `RowRng::gamma`).
+fn gamma_from(rng: &mut RowRng, shape: f64, bz: u64, bu: u64) -> f64 {
+    if shape < 1.0 {
+        return rng.gamma(shape);
+    }
+    let d = shape - 1.0 / 3.0;
+    let c = 1.0 / (9.0 * d).sqrt();
+    let mut x = rng.normal_from(bz);
+    let mut u = unit_open(bu);
+    loop {
+        let t = 1.0 + c * x;
+        if t > 0.0 {
+            let cube = t * t * t;
+            let x2 = x * x;
+            if u < 1.0 - 0.0331 * x2 * x2 || u.ln() < 0.5 * x2 + d * (1.0 - cube + cube.ln()) {
+                return d * cube;
+            }
+        }
+        x = rng.normal();
+        u = rng.uniform_open();
+    }
+}
+
+/// Stage 4: full well, read noise, counts.
+#[inline(always)]
+fn read_out<V: Lanes>(v: V, p: &ChainParams, charge: V::F, real: u32, r: &mut Rngs<V>) -> V::F {
+    let well = v.splat(p.full_well_e);
+    let e = v.select(v.lt(charge, well), charge, well);
+    let (cpe, black) = (v.splat(p.counts_per_e), v.splat(p.black_level_counts));
+    if !(p.read_noise_e > 0.0) {
+        return v.add(v.mul(e, cpe), black);
+    }
+    let bits = r.lanes.next(v);
+    let (z, inside) = normal_lanes(v, bits);
+    let counts = v.add(v.mul(v.add(e, v.mul(v.splat(p.read_noise_e), z)), cpe), black);
+    let failed = !v.bits(inside) & real;
+    if failed != 0 {
+        return v.load(&finish_read(p, store_f(v, counts), store_f(v, e), store_u(v, bits), failed, &mut r.scalar));
+    }
+    counts
+}
+
+#[cold]
+#[inline(never)]
+fn finish_read(p: &ChainParams, mut counts: [f64; LANES], e: [f64; LANES], bits: [u64; LANES], mut failed: u32, rng: &mut RowRng) -> [f64; LANES] {
+    while failed != 0 {
+        let l = failed.trailing_zeros() as usize;
+        counts[l] = (e[l] + p.read_noise_e * rng.normal_from(bits[l])) * p.counts_per_e + p.black_level_counts;
+        failed &= failed - 1;
+    }
+    counts
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> ChainParams {
+        ChainParams {
+            pe_per_j: 1.0,
+            dark_e: 0.0,
+            gain: 200.0,
+            shape_per_e: 1.0 / 0.6,
+            gamma_scale: 200.0 * 0.6,
+            full_well_e: 1e5,
+            read_noise_e: 8.0,
+            counts_per_e: 1.0 / 25.0,
+            black_level_counts: 3.0,
+        }
+    }
+
+    /// Means from 0 to 10⁴, every regime of every stage.
+    fn energies(w: usize) -> Vec<f64> {
+        (0..w).map(|i| if i % 7 == 0 { 0.0 } else { 1e-3 * 1.21f64.powi((i % 61) as i32) }).collect()
+    }
+
+    #[test]
+    fn ln_factorial_lanes_matches_scalar() {
+        for k in [0.0, 1.0, 5.0, 255.0, 256.0, 1000.0, 123_456.0, 1e12] {
+            let got = ln_factorial_lanes(Portable, [k; LANES], 0xf)[0];
+            let want = crate::sensor::noise::ln_factorial(k);
+            assert!((got - want).abs() <= 1e-13 * want.abs().max(1.0), "{k}: {got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn backends_give_identical_rows() {
+        let w = 203;
+        let e = energies(w);
+        for (frame, p) in [(0u64, params()), (1, ChainParams { read_noise_e: 0.0, ..params() }), (2, ChainParams { shape_per_e: 2.0, gamma_scale: 100.0, ..params() })] {
+            let (mut a, mut b) = (vec![0.0; w], vec![0.0; w]);
+            exact_row(&p, &e, &mut a, 9, frame, 4);
+            exact_row_portable(&p, &e, &mut b, 9, frame, 4);
+            assert_eq!(a.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), b.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+            let mut c = vec![0.0; w];
+            exact_row(&p, &e, &mut c, 9, frame, 4);
+            assert_eq!(a, c, "a row is a function of its inputs");
+        }
+    }
+}
