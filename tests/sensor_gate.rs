@@ -347,3 +347,35 @@ fn sweep_frames_are_the_individual_gates() {
         assert_eq!(a, b);
     }
 }
+
+#[test]
+fn a_prepared_analyzer_gives_the_same_energies() {
+    // The planes folded for one analyzer agree with the Stokes planes to rounding.
+    let (n, bins) = (12, 40);
+    let tb = TimeBinning { start_s: 0.0, bin_width_s: 100e-12, bins };
+    let optics = OpticalParams { wavelength_m: 532e-9, refractive_index: 1.0, pulse_center_s: 0.0 };
+    let cube = synthetic::ladar_cube(n, bins, 4e-17);
+    let mut s = Sensor::from_cube(&cube, n, n, tb, optics, DetectorConfig::ideal()).unwrap();
+    let a = Analyzer {
+        retarder: Some(Retarder { fast_axis_rad: 0.3, retardance_rad: 1.2 }),
+        polarizer: Some(Polarizer { axis_rad: 0.7 }),
+    };
+    let gate = GateSpec::trapezoid(1234, 1037, 250, 180);
+    let (mut stokes, mut folded) = (vec![0.0; n * n], vec![0.0; n * n]);
+    s.gated_energy(&gate, &a, &mut stokes).unwrap();
+    let mut frame = vec![0u8; s.payload_len(PixelFormat::Float32)];
+    s.set_float32_units(Float32Units::Joules);
+    s.prepare_analyzer(&a);
+    s.gated_energy(&gate, &a, &mut folded).unwrap();
+    s.render_frame(&gate, &a, 0, PixelFormat::Float32, &mut frame).unwrap();
+    for p in 0..n * n {
+        assert!((stokes[p] - folded[p]).abs() <= 1e-13 * stokes[p].abs() + 1e-30, "pixel {p}: {} vs {}", stokes[p], folded[p]);
+        let f = f32::from_le_bytes(frame[4 * p..4 * p + 4].try_into().unwrap()) as f64;
+        assert!((f - folded[p]).abs() <= 1e-6 * folded[p].abs() + 1e-30, "pixel {p} Float32");
+    }
+    // Another analyzer still reads the Stokes planes.
+    let b = Analyzer { retarder: None, polarizer: Some(Polarizer { axis_rad: 0.2 }) };
+    let mut again = vec![0.0; n * n];
+    s.gated_energy(&gate, &b, &mut again).unwrap();
+    assert!(again.iter().zip(&stokes).any(|(x, y)| x != y));
+}

@@ -95,6 +95,8 @@ impl Bench {
             let delay = if case.sweep { (i as u64 * 7_919 + 13) % (span_ps - width_ps + 1) } else { span_ps / 3 + 17 };
             GateSpec { delay_ps: delay, width_ps, rise_ps: case.ramp_ps, fall_ps: case.ramp_ps }
         };
+        // What `serve` has done for the scene's analyzer when it loaded.
+        self.sensor.prepare_analyzer(&analyzer);
         let mut out = vec![0u8; self.sensor.payload_len(case.format)];
         let warm = (case.frames / 10).clamp(3, 50);
         for i in 0..warm {
@@ -222,7 +224,8 @@ mod profile {
     fn profile_128() {
         let mut b = Bench::new(128, 160);
         let only = std::env::var("PROFILE_CASE").unwrap_or_default();
-        let rect = |noise, noise_model, sweep| BenchCase { frames: 5000, format: PixelFormat::Mono12, noise, noise_model, ramp_ps: 0, analyzer: false, sweep };
+        let frames = |n: usize| std::env::var("PROFILE_FRAMES").map_or(n, |f| f.parse().expect("PROFILE_FRAMES: a count"));
+        let rect = |noise, noise_model, sweep| BenchCase { frames: frames(5000), format: PixelFormat::Mono12, noise, noise_model, ramp_ps: 0, analyzer: false, sweep };
         let exact = NoiseModel::Exact;
         for (name, case) in [
             ("rect fixed nonoise", rect(false, exact, false)),
@@ -231,8 +234,8 @@ mod profile {
             ("rect fixed noise exact", rect(true, exact, false)),
             ("rect sweep noise gauss>=0", rect(true, NoiseModel::Gaussian { min_mean_e: 0.0 }, true)),
             ("rect sweep noise gauss>=20", rect(true, NoiseModel::Gaussian { min_mean_e: 20.0 }, true)),
-            ("full exact", BenchCase::full(1000, PixelFormat::Mono12)),
-            ("full nonoise", BenchCase { noise: false, ..BenchCase::full(1000, PixelFormat::Mono12) }),
+            ("full exact", BenchCase::full(frames(1000), PixelFormat::Mono12)),
+            ("full nonoise", BenchCase { noise: false, ..BenchCase::full(frames(1000), PixelFormat::Mono12) }),
         ] {
             if name.contains(only.as_str()) {
                 let t = b.run(&case);

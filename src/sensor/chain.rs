@@ -10,9 +10,10 @@
 //! stage draws random numbers only for vectors that hold a pixel it
 //! concerns. Per vector of four pixels:
 //!
-//! 1. **Poisson, μ < 10**: alias tables on a grid of means (`poisson_table`),
-//!    one draw.
-//! 2. **Poisson, μ ≥ 10**: Hörmann's transformed rejection with squeeze
+//! 1. **Poisson, μ < 256**: alias tables on a grid of means and the
+//!    superposition of Poisson variables (`poisson_table`), one draw below
+//!    μ = 8, two above.
+//! 2. **Poisson, μ ≥ 256**: Hörmann's transformed rejection with squeeze
 //!    (PTRS, Hörmann 1993), two draws; the squeeze decides most candidates,
 //!    the exact log test (`lanes::ln`) the others, rejections restart in
 //!    scalar code.
@@ -35,7 +36,10 @@
 
 use super::lanes::{ln, unit_open, LaneRng, Lanes, Portable, LANES};
 use super::noise::{ln_factorial_table, row_words, ziggurat, RowRng, ROW_WORDS};
-use super::poisson_table::{self, COLUMNS, COLUMN_MASK, DELTA_BITS, GRID, MEANS, MU_TABLE_MAX, TAIL, THRESHOLD_MASK};
+use super::poisson_table::{
+    self, coarse_low, PoissonTables, COARSE_COLUMNS, COARSE_COLUMN_MASK, COARSE_MEANS, COARSE_STEP, COLUMNS, COLUMN_MASK, DELTA_BITS, GRID, MEANS, OUTSIDE, TABLE_MU_MAX,
+    TAIL, THRESHOLD_MASK,
+};
 
 /// Largest mean the chain takes, 2⁶⁰ primary electrons (far beyond any
 /// full well; it keeps every count an exact whole f64).
@@ -81,27 +85,30 @@ pub(super) fn exact_row_portable(p: &ChainParams, energy: &[f64], out: &mut [f64
     run(Portable, p, energy, out, &row_words(seed, frame_id, row))
 }
 
-/// The generators of a row.
-struct Rngs<V: Lanes> {
-    lanes: LaneRng<V>,
-    scalar: RowRng,
+/// The tables a row reads (looked up once per row, not per vector).
+struct Tables {
+    poisson: &'static PoissonTables,
+    ziggurat_x: &'static [f64; 129],
+    ln_factorial: &'static [f64; 256],
 }
 
 #[inline(always)]
 fn run<V: Lanes>(v: V, p: &ChainParams, energy: &[f64], out: &mut [f64], words: &[u64; ROW_WORDS]) {
     assert_eq!(energy.len(), out.len(), "one count per energy");
-    let mut r = Rngs { lanes: LaneRng::new(v, words[..16].try_into().expect("16 lane words")), scalar: RowRng::from_words(words) };
+    let mut lanes = LaneRng::new(v, words[..16].try_into().expect("16 lane words"));
+    let mut rng = RowRng::from_words(words);
+    let t = Tables { poisson: poisson_table::tables(), ziggurat_x: &ziggurat().x, ln_factorial: ln_factorial_table() };
     let mut e_chunks = energy.chunks_exact(LANES);
     let mut o_chunks = out.chunks_exact_mut(LANES);
     for (e, o) in (&mut e_chunks).zip(&mut o_chunks) {
-        let counts = pixels(v, p, v.load(e.try_into().expect("four lanes")), 0xf, &mut r);
+        let counts = pixels(v, p, &t, v.load(e.try_into().expect("four lanes")), 0xf, &mut lanes, &mut rng);
         v.store(counts, o.try_into().expect("four lanes"));
     }
     let (e, o) = (e_chunks.remainder(), o_chunks.into_remainder());
     if !e.is_empty() {
         let mut q = [0.0; LANES];
         q[..e.len()].copy_from_slice(e);
-        v.store(pixels(v, p, v.load(&q), (1 << e.len()) - 1, &mut r), &mut q);
+        v.store(pixels(v, p, &t, v.load(&q), (1 << e.len()) - 1, &mut lanes, &mut rng), &mut q);
         o.copy_from_slice(&q[..e.len()]);
     }
 }
@@ -109,14 +116,14 @@ fn run<V: Lanes>(v: V, p: &ChainParams, energy: &[f64], out: &mut [f64], words: 
 /// Counts of four pixels from their energies; `real` marks the lanes that
 /// are pixels (the others are padding: computed, never finished in scalar code).
 #[inline(always)]
-fn pixels<V: Lanes>(v: V, p: &ChainParams, energy: V::F, real: u32, r: &mut Rngs<V>) -> V::F {
+fn pixels<V: Lanes>(v: V, p: &ChainParams, t: &Tables, energy: V::F, real: u32, lanes: &mut LaneRng<V>, rng: &mut RowRng) -> V::F {
     let m = v.add(v.mul(energy, v.splat(p.pe_per_j)), v.splat(p.dark_e));
     // NaN and negative means give no electrons.
     let zero = v.splat(0.0);
     let mu = v.select(v.lt(zero, m), v.select(v.lt(m, v.splat(MU_CAP)), m, v.splat(MU_CAP)), zero);
-    let n = poisson(v, mu, real, r);
-    let charge = gain(v, p, n, real, r);
-    read_out(v, p, charge, real, r)
+    let n = poisson(v, t, mu, real, lanes, rng);
+    let charge = gain(v, p, t, n, real, lanes, rng);
+    read_out(v, p, t, charge, real, lanes, rng)
 }
 
 #[inline(always)]
@@ -135,36 +142,47 @@ fn store_f<V: Lanes>(v: V, x: V::F) -> [f64; LANES] {
 
 /// Stages 1 and 2: photoelectrons of means `mu`.
 #[inline(always)]
-fn poisson<V: Lanes>(v: V, mu: V::F, real: u32, r: &mut Rngs<V>) -> V::F {
-    let small = v.lt(mu, v.splat(MU_TABLE_MAX));
+fn poisson<V: Lanes>(v: V, t: &Tables, mu: V::F, real: u32, lanes: &mut LaneRng<V>, rng: &mut RowRng) -> V::F {
+    let small = v.lt(mu, v.splat(TABLE_MU_MAX));
     let small_bits = v.bits(small) & real;
     let large_bits = !v.bits(small) & real;
     let mut n = v.splat(0.0);
     if small_bits != 0 {
-        let bits = r.lanes.next(v);
-        let (k, ok) = poisson_table_lanes(v, mu, bits);
+        // μ = 8c + r: Poisson(8c) from the coarse table (when c ≥ 1), Poisson(r) from the fine one.
+        let c = v.floor(v.mul(mu, v.splat(1.0 / COARSE_STEP)));
+        let r = v.sub(mu, v.mul(c, v.splat(COARSE_STEP)));
+        let fine_bits = lanes.next(v);
+        let (mut k, mut ok) = poisson_table_lanes(v, t.poisson, r, fine_bits);
+        let mid = v.and(small, v.le(v.splat(1.0), c));
+        let mut coarse_bits = v.u_splat(0);
+        if v.bits(mid) & real != 0 {
+            coarse_bits = lanes.next(v);
+            let (kc, okc) = coarse_lanes(v, t.poisson, c, coarse_bits);
+            k = v.add(k, v.select(mid, kc, v.splat(0.0)));
+            ok = v.and(ok, v.or(okc, v.and_not(small, mid)));
+        }
         n = v.select(small, k, n);
         let failed = !v.bits(ok) & small_bits;
         if failed != 0 {
-            n = v.load(&finish_small(store_f(v, n), store_f(v, mu), store_u(v, bits), failed, &mut r.scalar));
+            n = v.load(&finish_small(store_f(v, n), store_f(v, mu), store_u(v, fine_bits), store_u(v, coarse_bits), failed, rng));
         }
     }
     if large_bits != 0 {
-        let (bu, bv) = (r.lanes.next(v), r.lanes.next(v));
-        let (k, ok) = ptrs_lanes(v, mu, bu, bv, large_bits);
+        let (bu, bv) = (lanes.next(v), lanes.next(v));
+        let (k, ok) = ptrs_lanes(v, t, mu, bu, bv, large_bits);
         n = v.select(small, n, k);
         let failed = !v.bits(ok) & large_bits;
         if failed != 0 {
-            n = v.load(&finish_large(store_f(v, n), store_f(v, mu), failed, &mut r.scalar));
+            n = v.load(&finish_large(store_f(v, n), store_f(v, mu), failed, rng));
         }
     }
     n
 }
 
-/// Stage 1 in lanes (see `poisson_table` for the bits): the count and
-/// whether the draw's bits alone decided it.
+/// The fine table in lanes (see `poisson_table` for the bits), for means
+/// `mu < 10`: the count and whether the draw's bits alone decided it.
 #[inline(always)]
-fn poisson_table_lanes<V: Lanes>(v: V, mu: V::F, bits: V::U) -> (V::F, V::M) {
+fn poisson_table_lanes<V: Lanes>(v: V, t: &PoissonTables, mu: V::F, bits: V::U) -> (V::F, V::M) {
     let one = v.splat(1.0);
     let y = v.mul(mu, v.splat(GRID));
     let g = v.floor(y);
@@ -172,7 +190,7 @@ fn poisson_table_lanes<V: Lanes>(v: V, mu: V::F, bits: V::U) -> (V::F, V::M) {
     // Lanes of larger means (their result is not used) read grid point 0.
     let g = v.select(v.lt(g, v.splat(MEANS as f64)), g, v.splat(0.0));
     let col = v.small_to_f(v.u_and(bits, v.u_splat(COLUMN_MASK)));
-    let entry = v.gather_u(&poisson_table::tables().entries, v.add(v.mul(g, v.splat(COLUMNS as f64)), col));
+    let entry = v.gather_u(&t.entries, v.add(v.mul(g, v.splat(COLUMNS as f64)), col));
     let threshold = v.small_to_f(v.u_and(entry, v.u_splat(THRESHOLD_MASK)));
     let alias = v.small_to_f(v.u_shr::<40>(entry));
     let t32 = v.small_to_f(v.u_shr::<32>(bits));
@@ -184,12 +202,31 @@ fn poisson_table_lanes<V: Lanes>(v: V, mu: V::F, bits: V::U) -> (V::F, V::M) {
     (k, v.and(v.and(decided, delta_zero), v.lt(k, v.splat(TAIL as f64))))
 }
 
+/// The coarse table in lanes: Poisson(8c) for whole `1 ≤ c < 32`, and whether decided.
+#[inline(always)]
+fn coarse_lanes<V: Lanes>(v: V, t: &PoissonTables, c: V::F, bits: V::U) -> (V::F, V::M) {
+    let c = v.select(v.lt(c, v.splat(COARSE_MEANS as f64)), c, v.splat(0.0));
+    let col = v.small_to_f(v.u_and(bits, v.u_splat(COARSE_COLUMN_MASK)));
+    let entry = v.gather_u(&t.coarse_entries, v.add(v.mul(c, v.splat(COARSE_COLUMNS as f64)), col));
+    let threshold = v.small_to_f(v.u_and(entry, v.u_splat(THRESHOLD_MASK)));
+    let alias = v.small_to_f(v.u_shr::<40>(entry));
+    let t32 = v.small_to_f(v.u_shr::<32>(bits));
+    let below = v.lt(t32, threshold);
+    let decided = v.or(below, v.lt(threshold, t32));
+    let j = v.select(below, col, alias);
+    // coarse_low(c) = max(0, 8c − 63).
+    let lo = v.sub(v.mul(c, v.splat(COARSE_STEP)), v.splat(63.0));
+    let lo = v.select(v.lt(v.splat(0.0), lo), lo, v.splat(0.0));
+    debug_assert_eq!(coarse_low(2.0), 0.0);
+    (v.add(lo, j), v.and(decided, v.lt(j, v.splat(OUTSIDE as f64))))
+}
+
 #[cold]
 #[inline(never)]
-fn finish_small(mut n: [f64; LANES], mu: [f64; LANES], bits: [u64; LANES], mut failed: u32, rng: &mut RowRng) -> [f64; LANES] {
+fn finish_small(mut n: [f64; LANES], mu: [f64; LANES], fine: [u64; LANES], coarse: [u64; LANES], mut failed: u32, rng: &mut RowRng) -> [f64; LANES] {
     while failed != 0 {
         let l = failed.trailing_zeros() as usize;
-        n[l] = poisson_table::sample(mu[l], bits[l], rng);
+        n[l] = poisson_table::sample_split(mu[l], fine[l], coarse[l], rng);
         failed &= failed - 1;
     }
     n
@@ -198,9 +235,9 @@ fn finish_small(mut n: [f64; LANES], mu: [f64; LANES], bits: [u64; LANES], mut f
 /// ln k! in lanes for whole `0 ≤ k < 2⁵²`: the table below 256, Stirling's
 /// series above (as `noise::ln_factorial`); `lanes` marks the lanes that count.
 #[inline(always)]
-fn ln_factorial_lanes<V: Lanes>(v: V, k: V::F, lanes: u32) -> V::F {
+fn ln_factorial_lanes<V: Lanes>(v: V, table: &[f64; 256], k: V::F, lanes: u32) -> V::F {
     let in_table = v.lt(k, v.splat(256.0));
-    let table = v.gather(ln_factorial_table(), v.select(in_table, k, v.splat(0.0)));
+    let table = v.gather(table, v.select(in_table, k, v.splat(0.0)));
     if v.bits(in_table) & lanes == lanes {
         return table;
     }
@@ -217,7 +254,7 @@ fn ln_factorial_lanes<V: Lanes>(v: V, k: V::F, lanes: u32) -> V::F {
 /// in `RowRng::poisson`): the candidate and whether it was accepted; `lanes`
 /// marks the lanes that count.
 #[inline(always)]
-fn ptrs_lanes<V: Lanes>(v: V, mu: V::F, bu: V::U, bv: V::U, lanes: u32) -> (V::F, V::M) {
+fn ptrs_lanes<V: Lanes>(v: V, t: &Tables, mu: V::F, bu: V::U, bv: V::U, lanes: u32) -> (V::F, V::M) {
     let slam = v.sqrt(mu);
     let b = v.add(v.splat(0.931), v.mul(v.splat(2.53), slam));
     let a = v.add(v.splat(-0.059), v.mul(v.splat(0.02483), b));
@@ -236,7 +273,7 @@ fn ptrs_lanes<V: Lanes>(v: V, mu: V::F, bu: V::U, bv: V::U, lanes: u32) -> (V::F
     let kc = v.select(k_ok, k, v.splat(0.0));
     let inv_alpha = v.add(v.splat(1.1239), v.div(v.splat(1.1328), v.sub(b, v.splat(3.4))));
     let lhs = ln(v, v.div(v.mul(vv, inv_alpha), v.add(v.div(a, v.mul(us, us)), b)));
-    let rhs = v.sub(v.sub(v.mul(kc, ln(v, mu)), mu), ln_factorial_lanes(v, kc, lanes & !v.bits(squeeze)));
+    let rhs = v.sub(v.sub(v.mul(kc, ln(v, mu)), mu), ln_factorial_lanes(v, t.ln_factorial, kc, lanes & !v.bits(squeeze)));
     let exact = v.and_not(v.and(k_ok, v.le(lhs, rhs)), quick_reject);
     (k, v.or(squeeze, exact))
 }
@@ -256,8 +293,7 @@ fn finish_large(mut n: [f64; LANES], mu: [f64; LANES], mut failed: u32, rng: &mu
 /// The ziggurat's fast path in lanes (as `RowRng::normal_from`): the
 /// deviate and whether it is final.
 #[inline(always)]
-fn normal_lanes<V: Lanes>(v: V, bits: V::U) -> (V::F, V::M) {
-    let edges = &ziggurat().x;
+fn normal_lanes<V: Lanes>(v: V, edges: &[f64; 129], bits: V::U) -> (V::F, V::M) {
     let x = v.mul(v.unit(bits), v.gather_7bit::<0>(edges, bits));
     let inside = v.lt(x, v.gather_7bit::<1>(edges, bits));
     // Bit 7 → the sign bit.
@@ -267,7 +303,7 @@ fn normal_lanes<V: Lanes>(v: V, bits: V::U) -> (V::F, V::M) {
 
 /// Stage 3: the charge after the gain.
 #[inline(always)]
-fn gain<V: Lanes>(v: V, p: &ChainParams, n: V::F, real: u32, r: &mut Rngs<V>) -> V::F {
+fn gain<V: Lanes>(v: V, p: &ChainParams, t: &Tables, n: V::F, real: u32, lanes: &mut LaneRng<V>, rng: &mut RowRng) -> V::F {
     if !(p.shape_per_e > 0.0) {
         // F = 1: a noiseless gain.
         return v.mul(n, v.splat(p.gain));
@@ -279,10 +315,10 @@ fn gain<V: Lanes>(v: V, p: &ChainParams, n: V::F, real: u32, r: &mut Rngs<V>) ->
         return v.splat(0.0);
     }
     let shape = v.mul(n, v.splat(p.shape_per_e));
-    let (bz, bu) = (r.lanes.next(v), r.lanes.next(v));
+    let (bz, bu) = (lanes.next(v), lanes.next(v));
     let d = v.sub(shape, v.splat(1.0 / 3.0));
     let c = v.div(one, v.sqrt(v.mul(v.splat(9.0), d)));
-    let (x, inside) = normal_lanes(v, bz);
+    let (x, inside) = normal_lanes(v, t.ziggurat_x, bz);
     let t = v.add(one, v.mul(c, x));
     let cube = v.mul(v.mul(t, t), t);
     let u = v.unit_open(bu);
@@ -298,7 +334,7 @@ fn gain<V: Lanes>(v: V, p: &ChainParams, n: V::F, real: u32, r: &mut Rngs<V>) ->
     let charge = v.select(ok, v.mul(v.mul(d, cube), v.splat(p.gamma_scale)), v.splat(0.0));
     let failed = !v.bits(ok) & lit_bits;
     if failed != 0 {
-        return v.load(&finish_gain(p, store_f(v, charge), store_f(v, shape), store_u(v, bz), store_u(v, bu), failed, &mut r.scalar));
+        return v.load(&finish_gain(p, store_f(v, charge), store_f(v, shape), store_u(v, bz), store_u(v, bu), failed, rng));
     }
     charge
 }
@@ -340,19 +376,19 @@ fn gamma_from(rng: &mut RowRng, shape: f64, bz: u64, bu: u64) -> f64 {
 
 /// Stage 4: full well, read noise, counts.
 #[inline(always)]
-fn read_out<V: Lanes>(v: V, p: &ChainParams, charge: V::F, real: u32, r: &mut Rngs<V>) -> V::F {
+fn read_out<V: Lanes>(v: V, p: &ChainParams, t: &Tables, charge: V::F, real: u32, lanes: &mut LaneRng<V>, rng: &mut RowRng) -> V::F {
     let well = v.splat(p.full_well_e);
     let e = v.select(v.lt(charge, well), charge, well);
     let (cpe, black) = (v.splat(p.counts_per_e), v.splat(p.black_level_counts));
     if !(p.read_noise_e > 0.0) {
         return v.add(v.mul(e, cpe), black);
     }
-    let bits = r.lanes.next(v);
-    let (z, inside) = normal_lanes(v, bits);
+    let bits = lanes.next(v);
+    let (z, inside) = normal_lanes(v, t.ziggurat_x, bits);
     let counts = v.add(v.mul(v.add(e, v.mul(v.splat(p.read_noise_e), z)), cpe), black);
     let failed = !v.bits(inside) & real;
     if failed != 0 {
-        return v.load(&finish_read(p, store_f(v, counts), store_f(v, e), store_u(v, bits), failed, &mut r.scalar));
+        return v.load(&finish_read(p, store_f(v, counts), store_f(v, e), store_u(v, bits), failed, rng));
     }
     counts
 }
@@ -394,7 +430,7 @@ mod tests {
     #[test]
     fn ln_factorial_lanes_matches_scalar() {
         for k in [0.0, 1.0, 5.0, 255.0, 256.0, 1000.0, 123_456.0, 1e12] {
-            let got = ln_factorial_lanes(Portable, [k; LANES], 0xf)[0];
+            let got = ln_factorial_lanes(Portable, ln_factorial_table(), [k; LANES], 0xf)[0];
             let want = crate::sensor::noise::ln_factorial(k);
             assert!((got - want).abs() <= 1e-13 * want.abs().max(1.0), "{k}: {got} vs {want}");
         }

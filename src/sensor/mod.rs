@@ -59,7 +59,7 @@ use crate::engine::RenderResult;
 use crate::scene::{Analyzer, PulseShape, Scene, TimeBinning};
 use detector::DetectorModel;
 use gate::{PlaneKind, Taps};
-use planes::{accumulate, build_planes, Stream, Streams, BLOCK_PIXELS, MAX_STREAMS};
+use planes::{accumulate, build_planes, combine, Stream, Streams, BLOCK_PIXELS, MAX_STREAMS};
 
 /// A detection gate on the wire: picosecond resolution, optional linear
 /// rise and fall (trapezoidal gate); `delay_ps` is measured from the laser
@@ -265,6 +265,14 @@ pub struct Sensor {
     /// Counts of one row.
     row_counts: Vec<f64>,
     roi: Roi,
+    /// The planes of the prepared analyzer (see [`Sensor::prepare_analyzer`]).
+    analyzed: Option<AnalyzedPlanes>,
+}
+
+/// Planes combined for one analyzer, `[kind][edge − 1][pixel]`.
+struct AnalyzedPlanes {
+    mueller_bits: [u64; 4],
+    planes: Vec<f64>,
 }
 
 /// What the cached energies were computed for.
@@ -296,6 +304,7 @@ impl Sensor {
         let mut s = Self::from_cube(&result.cube, result.width, result.height, result.time_bins, optics, detector)?;
         s.default_gate = GateSpec::from_gate(&scene.camera.gate);
         s.default_analyzer = scene.camera.analyzer;
+        s.prepare_analyzer(&scene.camera.analyzer);
         Ok(s)
     }
 
@@ -352,6 +361,7 @@ impl Sensor {
             energy_key: None,
             row_counts: vec![0.0; width],
             roi: Roi { offset_x: 0, offset_y: 0, width, height },
+            analyzed: None,
         })
     }
 
@@ -453,6 +463,7 @@ impl Sensor {
         self.planes.len() * std::mem::size_of::<f64>()
             + self.range.mm.len() * 2
             + (self.range.m.len() + self.range.intensity_j.len() + self.energy.len() + self.row_counts.len()) * 8
+            + self.analyzed.as_ref().map_or(0, |a| a.planes.len() * 8)
     }
 
     /// Noise-free energy per pixel (J) received in `gate` through `analyzer`.
@@ -461,9 +472,9 @@ impl Sensor {
         if out.len() != pixels {
             return Err(SensorError::BufferSize { got: out.len() * 8, need: pixels * 8 });
         }
-        let streams = self.streams(&gate::taps(gate, &self.time_bins), analyzer);
+        let (planes, streams) = self.streams(&gate::taps(gate, &self.time_bins), analyzer);
         for (b, chunk) in out.chunks_mut(BLOCK_PIXELS).enumerate() {
-            accumulate(&self.planes, &streams, b * BLOCK_PIXELS, chunk);
+            accumulate(planes, &streams, b * BLOCK_PIXELS, chunk);
         }
         Ok(())
     }
@@ -523,13 +534,14 @@ impl Sensor {
         if self.energy_key == Some(key) {
             return;
         }
-        let streams = self.streams(&gate::taps(gate, &self.time_bins), analyzer);
+        let mut energy = std::mem::take(&mut self.energy);
+        let (planes, streams) = self.streams(&gate::taps(gate, &self.time_bins), analyzer);
         let w = self.width;
-        let rows = &mut self.energy[key.rows.0 * w..(key.rows.0 + key.rows.1) * w];
         let p0 = key.rows.0 * w;
-        for (b, chunk) in rows.chunks_mut(BLOCK_PIXELS).enumerate() {
-            accumulate(&self.planes, &streams, p0 + b * BLOCK_PIXELS, chunk);
+        for (b, chunk) in energy[p0..p0 + key.rows.1 * w].chunks_mut(BLOCK_PIXELS).enumerate() {
+            accumulate(planes, &streams, p0 + b * BLOCK_PIXELS, chunk);
         }
+        self.energy = energy;
         self.energy_key = Some(key);
     }
 
@@ -677,30 +689,61 @@ impl Sensor {
         );
     }
 
-    /// The weighted plane streams of a gate seen through an analyzer.
-    fn streams(&self, taps: &Taps, analyzer: &Analyzer) -> Streams {
+    /// Prepares frames through `analyzer` (not a real-time operation:
+    /// O(bins × pixels), and 2 × bins × pixels f64 of memory unless the
+    /// analyzer passes Stokes I alone): its Mueller row is folded into the
+    /// planes once, so that its frames read one plane per gate tap instead
+    /// of up to four. One analyzer is prepared at a time (`try_new`
+    /// prepares the scene's); frames through any other read the Stokes
+    /// planes. The two ways agree to rounding (≈ 1e-16 relative), and which
+    /// one a frame takes depends on the prepared analyzer only, so frames
+    /// stay a pure function of their inputs between two calls of this.
+    pub fn prepare_analyzer(&mut self, analyzer: &Analyzer) {
         let m = analyzer_mueller(analyzer)[0];
+        let floor = m[0].abs() * 1e-14;
+        self.energy_key = None;
+        if m[1..].iter().all(|x| x.abs() <= floor) {
+            self.analyzed = None;
+            return;
+        }
+        let mut planes = self.analyzed.take().map(|a| a.planes).unwrap_or_default();
+        combine(&self.planes, self.width * self.height, self.time_bins.bins, &m, &mut planes);
+        self.analyzed = Some(AnalyzedPlanes { mueller_bits: m.map(f64::to_bits), planes });
+    }
+
+    /// The planes and weighted streams of a gate seen through an analyzer.
+    fn streams(&self, taps: &Taps, analyzer: &Analyzer) -> (&[f64], Streams) {
+        let m = analyzer_mueller(analyzer)[0];
+        let pixels = self.width * self.height;
+        let bins = self.time_bins.bins;
+        let mut st = Streams { s: [Stream::default(); MAX_STREAMS], len: 0 };
+        let base = |t: &gate::Tap| {
+            (match t.kind {
+                PlaneKind::First => 0,
+                PlaneKind::Second => bins,
+            }) + (t.edge as usize - 1)
+        };
+        if let Some(a) = self.analyzed.as_ref().filter(|a| a.mueller_bits == m.map(f64::to_bits)) {
+            for t in taps.as_slice() {
+                st.s[st.len] = Stream { offset: base(t) * pixels, weight: t.coef };
+                st.len += 1;
+            }
+            return (&a.planes, st);
+        }
         // Components that cannot matter (|m_s| ≤ 1e-14 · |m_0|, e.g. the
         // cos 90° = 6e-17 of a polarizer at 45°) are skipped; since
         // |Q|, |U|, |V| ≤ I this changes a result by at most 1e-14 relative.
         let floor = m[0].abs() * 1e-14;
-        let pixels = self.width * self.height;
-        let bins = self.time_bins.bins;
-        let mut st = Streams { s: [Stream::default(); MAX_STREAMS], len: 0 };
         for t in taps.as_slice() {
-            let base = match t.kind {
-                PlaneKind::First => 0,
-                PlaneKind::Second => bins,
-            } + (t.edge as usize - 1);
             for (s, &ms) in m.iter().enumerate() {
                 if ms.abs() <= floor || ms == 0.0 {
                     continue;
                 }
-                st.s[st.len] = Stream { offset: (base * 4 + s) * pixels, weight: t.coef * ms };
+                st.s[st.len] = Stream { offset: (base(t) * 4 + s) * pixels, weight: t.coef * ms };
                 st.len += 1;
             }
         }
-        st
+        (&self.planes, st)
     }
 }
 

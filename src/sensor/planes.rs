@@ -47,6 +47,28 @@ pub(super) fn build_planes(cube: &[f64], pixels: usize, bins: usize) -> Vec<f64>
     planes
 }
 
+/// The planes of one analyzer, `[kind][edge−1][pixel]`: `Σ_s m_s ·
+/// planes[kind][edge−1][s]` with `m` the first row of its Mueller matrix
+/// (components below 1e-14 of `m_0` skipped, as `Sensor::streams` does).
+/// A frame through that analyzer then reads one plane per tap instead of
+/// up to four. Reuses `out`'s allocation.
+pub(super) fn combine(planes: &[f64], pixels: usize, bins: usize, m: &[f64; 4], out: &mut Vec<f64>) {
+    out.clear();
+    out.resize(2 * bins * pixels, 0.0);
+    let floor = m[0].abs() * 1e-14;
+    for (plane, dst) in out.chunks_exact_mut(pixels).enumerate() {
+        for (s, &ms) in m.iter().enumerate() {
+            if ms.abs() <= floor || ms == 0.0 {
+                continue;
+            }
+            let src = &planes[(plane * 4 + s) * pixels..][..pixels];
+            for (d, &x) in dst.iter_mut().zip(src) {
+                *d += ms * x;
+            }
+        }
+    }
+}
+
 /// `e[i] = Σ_streams weight · plane[offset + p0 + i]`, four streams per pass.
 /// On x86-64 with AVX2 the same code runs with 256-bit vectors (no FMA
 /// contraction, so the results are bit-identical to the baseline build).

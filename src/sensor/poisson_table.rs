@@ -13,6 +13,14 @@
 //! in all but a fraction ≤ δ + 2⁻²⁷ ≤ 3.2 % of the draws, which finish by
 //! inversion. The distribution is thus exact up to the f64 rounding of the
 //! tabulated probabilities (≈ 10⁻¹⁶ each).
+//!
+//! Means up to `TABLE_MU_MAX` = 256 add a coarse part: `μ = 8c + r`, `r <
+//! 8`, `Poisson(μ) = Poisson(8c) + Poisson(r)`, the first from an alias
+//! table of 128 columns per coarse mean (127 counts around 8c and one
+//! column for both tails beyond them, sampled exactly when drawn,
+//! probability < 10⁻⁴), the second as above. No logarithm or exponential
+//! is evaluated in the common case. The coarse probabilities are exact to
+//! ≈ 3·10⁻¹⁴ relative (recurrences from the mode).
 
 use super::noise::{ln_factorial, RowRng};
 use std::sync::OnceLock;
@@ -35,11 +43,36 @@ pub(super) const DELTA_BITS: u32 = 27;
 /// Low 40 bits of an entry: the threshold's whole part, ⌊p · 2³²⌋ (up to 2³²).
 pub(super) const THRESHOLD_MASK: u64 = (1 << 40) - 1;
 
+/// Spacing of the coarse means (a power of two).
+pub(super) const COARSE_STEP: f64 = 8.0;
+/// Coarse means 8c, c < COARSE_MEANS (c = 0 has no table: its part is 0).
+pub(super) const COARSE_MEANS: usize = 32;
+/// Means below this are sampled from the tables.
+pub(super) const TABLE_MU_MAX: f64 = COARSE_STEP * COARSE_MEANS as f64;
+/// Columns per coarse mean (a power of two); the last one is both tails.
+pub(super) const COARSE_COLUMNS: usize = 128;
+pub(super) const OUTSIDE: usize = COARSE_COLUMNS - 1;
+pub(super) const COARSE_COLUMN_MASK: u64 = COARSE_COLUMNS as u64 - 1;
+
+/// The first count of coarse mean `c`'s columns.
+#[inline(always)]
+pub(super) fn coarse_low(c: f64) -> f64 {
+    let lo = COARSE_STEP * c - 63.0;
+    if lo > 0.0 {
+        lo
+    } else {
+        0.0
+    }
+}
+
 pub(super) struct PoissonTables {
     /// `[mean][column]`: threshold | alias << 40.
     pub(super) entries: Vec<u64>,
     /// `[mean][column]`: the column's own probability (for ties).
     prob: Vec<f64>,
+    /// `[coarse mean][column]`, as `entries`.
+    pub(super) coarse_entries: Vec<u64>,
+    coarse_prob: Vec<f64>,
 }
 
 pub(super) fn tables() -> &'static PoissonTables {
@@ -70,29 +103,75 @@ fn pmf_with_tail(mu: f64) -> [f64; COLUMNS] {
     p
 }
 
+/// ln of the Poisson probability of `k` at mean `mu > 0`.
+fn ln_pmf(mu: f64, k: f64) -> f64 {
+    -mu + k * mu.ln() - ln_factorial(k)
+}
+
+/// Poisson probabilities of the coarse mean 8c: the 127 counts from
+/// `coarse_low(c)` on, then the mass of both tails. By the recurrences
+/// p(k ± 1)/p(k) from the mode, normalized at the end, so that no large
+/// logarithm cancels (relative error ≈ 3·10⁻¹⁴; terms below 10⁻³⁰ of the
+/// mode's are dropped).
+fn coarse_pmf(c: usize) -> [f64; COARSE_COLUMNS] {
+    let mu = COARSE_STEP * c as f64;
+    let lo = coarse_low(c as f64) as usize;
+    let mode = mu as usize;
+    // Unnormalized q(k), q(mode) = 1, from 0 up to where it vanishes.
+    let mut q = vec![0.0; mode + 1];
+    q[mode] = 1.0;
+    for k in (0..mode).rev() {
+        q[k] = q[k + 1] * (k + 1) as f64 / mu;
+    }
+    let mut k = mode;
+    while q[k] > 1e-30 {
+        q.push(q[k] * mu / (k + 1) as f64);
+        k += 1;
+    }
+    let total: f64 = q.iter().sum();
+    let mut p = [0.0; COARSE_COLUMNS];
+    for (j, pj) in p.iter_mut().enumerate().take(OUTSIDE) {
+        *pj = q.get(lo + j).copied().unwrap_or(0.0) / total;
+    }
+    let tails: f64 = q[..lo].iter().sum::<f64>() + q.iter().skip(lo + OUTSIDE).sum::<f64>();
+    p[OUTSIDE] = tails / total;
+    p
+}
+
+/// Packs an alias table: threshold ⌊p · 2³²⌋ | alias << 40.
+fn pack(prob: &[f64], alias: &[u8], entries: &mut [u64], probs: &mut [f64]) {
+    for j in 0..prob.len() {
+        entries[j] = (prob[j] * 2f64.powi(32)).floor() as u64 | (alias[j] as u64) << 40;
+        probs[j] = prob[j];
+    }
+}
+
 fn build() -> PoissonTables {
     let mut entries = vec![0u64; MEANS * COLUMNS];
     let mut prob = vec![0.0; MEANS * COLUMNS];
     for g in 0..MEANS {
-        let p = pmf_with_tail(g as f64 / GRID);
-        let (pr, alias) = vose(&p);
-        for j in 0..COLUMNS {
-            let t = (pr[j] * 2f64.powi(32)).floor();
-            entries[g * COLUMNS + j] = t as u64 | (alias[j] as u64) << 40;
-            prob[g * COLUMNS + j] = pr[j];
-        }
+        let (pr, alias) = vose(&pmf_with_tail(g as f64 / GRID));
+        let at = g * COLUMNS..(g + 1) * COLUMNS;
+        pack(&pr, &alias, &mut entries[at.clone()], &mut prob[at]);
     }
-    PoissonTables { entries, prob }
+    let mut coarse_entries = vec![0u64; COARSE_MEANS * COARSE_COLUMNS];
+    let mut coarse_prob = vec![1.0; COARSE_MEANS * COARSE_COLUMNS];
+    for c in 1..COARSE_MEANS {
+        let (pr, alias) = vose(&coarse_pmf(c));
+        let at = c * COARSE_COLUMNS..(c + 1) * COARSE_COLUMNS;
+        pack(&pr, &alias, &mut coarse_entries[at.clone()], &mut coarse_prob[at]);
+    }
+    PoissonTables { entries, prob, coarse_entries, coarse_prob }
 }
 
 /// Alias table of `p` (sums to 1): column j gives j with probability
 /// `prob[j]`, else `alias[j]` (Vose 1991).
-fn vose(p: &[f64; COLUMNS]) -> ([f64; COLUMNS], [u8; COLUMNS]) {
-    let n = COLUMNS as f64;
+fn vose<const N: usize>(p: &[f64; N]) -> ([f64; N], [u8; N]) {
+    let n = N as f64;
     let total: f64 = p.iter().sum();
-    let mut q: [f64; COLUMNS] = std::array::from_fn(|k| p[k] * n / total);
-    let mut prob = [1.0; COLUMNS];
-    let mut alias: [u8; COLUMNS] = std::array::from_fn(|k| k as u8);
+    let mut q: [f64; N] = std::array::from_fn(|k| p[k] * n / total);
+    let mut prob = [1.0; N];
+    let mut alias: [u8; N] = std::array::from_fn(|k| k as u8);
     let (mut small, mut large) = (Vec::new(), Vec::new());
     for (k, &qk) in q.iter().enumerate() {
         if qk < 1.0 {
@@ -165,6 +244,56 @@ pub(super) fn sample(mu: f64, bits: u64, rng: &mut RowRng) -> f64 {
     base + inversion(delta, u)
 }
 
+/// A Poisson(mu) deviate, `0 ≤ mu < TABLE_MU_MAX`: `fine` is the draw of the
+/// remainder below 8, `coarse` that of the coarse part (unused below 8).
+pub(super) fn sample_split(mu: f64, fine: u64, coarse: u64, rng: &mut RowRng) -> f64 {
+    let c = super::lanes::floor(mu * (1.0 / COARSE_STEP));
+    let r = mu - COARSE_STEP * c;
+    let base = if c >= 1.0 { sample_coarse(c as usize, coarse, rng) } else { 0.0 };
+    base + sample(r, fine, rng)
+}
+
+/// Poisson(8c) from the coarse table and the draw `bits` (bits 0…6 the
+/// column, 32…63 the threshold).
+fn sample_coarse(c: usize, bits: u64, rng: &mut RowRng) -> f64 {
+    let t = tables();
+    let col = (bits & COARSE_COLUMN_MASK) as usize;
+    let i = c * COARSE_COLUMNS + col;
+    let threshold = (t.coarse_entries[i] & THRESHOLD_MASK) as f64;
+    let alias = (t.coarse_entries[i] >> 40) as usize;
+    let t32 = (bits >> 32) as f64;
+    let j = if t32 < threshold || (t32 == threshold && rng.uniform() < t.coarse_prob[i] * 2f64.powi(32) - threshold) { col } else { alias };
+    if j == OUTSIDE {
+        outside(c, rng)
+    } else {
+        coarse_low(c as f64) + j as f64
+    }
+}
+
+/// Poisson(8c) conditioned on lying outside the coarse table's counts (rare).
+#[cold]
+fn outside(c: usize, rng: &mut RowRng) -> f64 {
+    let mu = COARSE_STEP * c as f64;
+    let lo = coarse_low(c as f64);
+    let mass = coarse_pmf(c)[OUTSIDE];
+    let mut u = rng.uniform() * mass;
+    for k in 0..lo as usize {
+        u -= ln_pmf(mu, k as f64).exp();
+        if u < 0.0 {
+            return k as f64;
+        }
+    }
+    let mut k = lo + OUTSIDE as f64;
+    loop {
+        let p = ln_pmf(mu, k).exp();
+        u -= p;
+        if u < 0.0 || p == 0.0 {
+            return k;
+        }
+        k += 1.0;
+    }
+}
+
 /// The Poisson(mu) deviate of the uniform `u` by sequential search.
 fn inversion(mu: f64, u: f64) -> f64 {
     let mut p = (-mu).exp();
@@ -216,6 +345,56 @@ mod tests {
             for k in 0..COLUMNS {
                 assert!((got[k] - p[k]).abs() <= 1e-15, "mean {}: P({k}) {} vs {}", g as f64 / GRID, got[k], p[k]);
             }
+        }
+    }
+
+    #[test]
+    fn coarse_tables_reproduce_the_probabilities() {
+        let t = tables();
+        for c in 1..COARSE_MEANS {
+            let p = coarse_pmf(c);
+            assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-14, "coarse mean {c}: {}", p.iter().sum::<f64>() - 1.0);
+            let mu = COARSE_STEP * c as f64;
+            for j in 0..OUTSIDE {
+                let want = ln_pmf(mu, coarse_low(c as f64) + j as f64).exp();
+                assert!((p[j] - want).abs() <= 1e-12 * want + 1e-30, "coarse mean {c}, column {j}: {} vs {want}", p[j]);
+            }
+            let mut got = [0.0; COARSE_COLUMNS];
+            for j in 0..COARSE_COLUMNS {
+                let i = c * COARSE_COLUMNS + j;
+                got[j] += t.coarse_prob[i] / COARSE_COLUMNS as f64;
+                got[(t.coarse_entries[i] >> 40) as usize] += (1.0 - t.coarse_prob[i]) / COARSE_COLUMNS as f64;
+            }
+            for k in 0..COARSE_COLUMNS {
+                assert!((got[k] - p[k]).abs() <= 1e-15, "coarse mean {c}: column {k} {} vs {}", got[k], p[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn split_sampler_probabilities() {
+        let mut r = RowRng::new(5, 6, 7);
+        for &mu in &[8.0f64, 10.5, 37.3, 99.9, 255.9] {
+            let n = 200_000;
+            let top = (mu + 12.0 * mu.sqrt() + 20.0) as usize;
+            let mut hist = vec![0usize; top];
+            for _ in 0..n {
+                let (fine, coarse) = (r.next_u64(), r.next_u64());
+                let k = sample_split(mu, fine, coarse, &mut r) as usize;
+                if k < top {
+                    hist[k] += 1;
+                }
+            }
+            let p: Vec<f64> = (0..top).map(|k| ln_pmf(mu, k as f64).exp()).collect();
+            let z = chi_square_z(&hist, &p, n);
+            assert!(z < 4.5, "mu {mu}: χ² z-score {z:.2}");
+            let mean = hist.iter().enumerate().map(|(k, &h)| k as f64 * h as f64).sum::<f64>() / n as f64;
+            assert!((mean - mu).abs() < 4.5 * (mu / n as f64).sqrt(), "mu {mu}: mean {mean}");
+        }
+        // Both tails of a coarse table are reached, and only outside it.
+        for _ in 0..200 {
+            let k = outside(31, &mut r);
+            assert!(k < coarse_low(31.0) || k >= coarse_low(31.0) + OUTSIDE as f64, "{k}");
         }
     }
 

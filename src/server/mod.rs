@@ -771,6 +771,10 @@ impl Core {
                 if key == Key::UndSceneSelector {
                     self.settings.analyzer = self.source().default_analyzer();
                 }
+                if key == Key::UndSceneSelector || key.is_analyzer() {
+                    let analyzer = self.settings.analyzer;
+                    self.sources[self.settings.scene].prepare_analyzer(&analyzer);
+                }
                 let value = self.read(key);
                 out.reply(origin, &Message::WriteAck { id, value }, seq)
             }

@@ -38,6 +38,9 @@ pub trait FrameSource: Send {
     fn default_gate(&self) -> Option<GateSpec> {
         None
     }
+    /// Prepares frames through `analyzer` (a host changed it; never per
+    /// frame): the sensor folds it into its planes once.
+    fn prepare_analyzer(&mut self, _analyzer: &Analyzer) {}
     /// The detector settings and range encoding a host reads and writes.
     fn controls(&self) -> SensorControls;
     /// Applies a host's settings (never per frame); on error nothing changes.
@@ -102,6 +105,9 @@ impl FrameSource for SensorSource {
     }
     fn default_gate(&self) -> Option<GateSpec> {
         Some(self.sensor.default_gate()).filter(|g| g.width_ps > 0)
+    }
+    fn prepare_analyzer(&mut self, analyzer: &Analyzer) {
+        self.sensor.prepare_analyzer(analyzer);
     }
     fn controls(&self) -> SensorControls {
         self.sensor.controls()

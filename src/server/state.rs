@@ -62,6 +62,18 @@ impl Key {
 }
 
 impl Key {
+    /// The analyzer in front of the detector (the frame source prepares it when written).
+    pub fn is_analyzer(self) -> bool {
+        matches!(
+            self,
+            Key::UndAnalyzerPolarizerEnable
+                | Key::UndAnalyzerPolarizerAngle
+                | Key::UndAnalyzerRetarderEnable
+                | Key::UndAnalyzerRetarderAngle
+                | Key::UndAnalyzerRetardance
+        )
+    }
+
     /// The region of interest, held by the frame source (each scene its own).
     pub fn is_roi(self) -> bool {
         matches!(self, Key::Width | Key::Height | Key::OffsetX | Key::OffsetY)
