@@ -436,6 +436,53 @@ mod tests {
         }
     }
 
+    /// Counts = photoelectrons: noiseless unit gain, no read noise.
+    fn counter() -> ChainParams {
+        ChainParams {
+            pe_per_j: 1.0,
+            dark_e: 0.0,
+            gain: 1.0,
+            shape_per_e: 0.0,
+            gamma_scale: 0.0,
+            full_well_e: f64::INFINITY,
+            read_noise_e: 0.0,
+            counts_per_e: 1.0,
+            black_level_counts: 0.0,
+        }
+    }
+
+    #[test]
+    fn poisson_lanes_at_means_off_the_grid() {
+        // Every Poisson path of the lanes (fine table with δ > 0, coarse +
+        // fine, PTRS) against the pmf by χ², and the mean.
+        use crate::sensor::noise::ln_factorial;
+        use crate::sensor::poisson_table::tests::chi_square_z;
+        let p = counter();
+        let w = 1001;
+        for &mu in &[0.37f64, 2.71, 9.99, 37.3, 150.7, 411.5] {
+            let e = vec![mu; w];
+            let mut out = vec![0.0; w];
+            let top = (mu + 12.0 * mu.sqrt() + 20.0) as usize;
+            let mut hist = vec![0usize; top];
+            let rows = 200;
+            for row in 0..rows {
+                exact_row(&p, &e, &mut out, 3, 1, row);
+                for &k in &out {
+                    assert_eq!(k, k.floor(), "whole counts");
+                    if (k as usize) < top {
+                        hist[k as usize] += 1;
+                    }
+                }
+            }
+            let n = rows as usize * w;
+            let pmf: Vec<f64> = (0..top).map(|k| (-mu + k as f64 * mu.ln() - ln_factorial(k as f64)).exp()).collect();
+            let z = chi_square_z(&hist, &pmf, n);
+            assert!(z < 4.5, "mu {mu}: χ² z-score {z:.2}");
+            let mean = hist.iter().enumerate().map(|(k, &h)| k as f64 * h as f64).sum::<f64>() / n as f64;
+            assert!((mean - mu).abs() < 4.5 * (mu / n as f64).sqrt(), "mu {mu}: mean {mean}");
+        }
+    }
+
     #[test]
     fn backends_give_identical_rows() {
         let w = 203;

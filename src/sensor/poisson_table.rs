@@ -324,7 +324,7 @@ fn tail(mu: f64, rng: &mut RowRng) -> f64 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
     #[test]
