@@ -20,7 +20,12 @@
 //! 3. per pixel: gated energy (J) = Σ weight · plane value, read as
 //!    contiguous streams over the pixels;
 //! 4. detector model (photoelectrons, shot noise, gain with excess noise,
-//!    dark current, full well, read noise, counts, ADC) and pixel encoding.
+//!    dark current, full well, read noise, counts, ADC; the exact noise four
+//!    pixels at a time, see `chain`) and pixel encoding.
+//!
+//! Step 3's energies are kept for the next frame: while the gate, the
+//! analyzer and the rows stay (a fixed gate, as `serve` runs by default),
+//! a frame costs its noise and encoding only.
 //!
 //! The laser pulse's time profile is already inside the cube (the engine
 //! emits each photon at a time drawn from the pulse shape), so the gated
@@ -31,11 +36,14 @@
 
 pub mod bench;
 pub mod cache;
+mod chain;
 pub mod detector;
 pub mod gate;
+mod lanes;
 pub mod library;
 pub mod noise;
 mod planes;
+mod poisson_table;
 pub mod range;
 pub mod sweep;
 pub mod synthetic;
@@ -51,7 +59,7 @@ use crate::engine::RenderResult;
 use crate::scene::{Analyzer, PulseShape, Scene, TimeBinning};
 use detector::DetectorModel;
 use gate::{PlaneKind, Taps};
-use planes::{accumulate, build_planes, Stream, Streams, BLOCK_PIXELS, MAX_STREAMS};
+use planes::{accumulate, build_planes, combine, Stream, Streams, BLOCK_PIXELS, MAX_STREAMS};
 
 /// A detection gate on the wire: picosecond resolution, optional linear
 /// rise and fall (trapezoidal gate); `delay_ps` is measured from the laser
@@ -249,10 +257,32 @@ pub struct Sensor {
     range: range::RangeImage,
     default_gate: GateSpec,
     default_analyzer: Analyzer,
-    /// Energies of one block of rows, reused by every frame.
-    scratch: Vec<f64>,
+    /// Gated energies (J) of the last frame's gate on the rows of its region
+    /// of interest, reused while the gate stays (the frames of a fixed gate
+    /// differ by their noise only).
+    energy: Vec<f64>,
+    energy_key: Option<EnergyKey>,
+    /// Counts of one row.
+    row_counts: Vec<f64>,
     roi: Roi,
-    rows_per_block: usize,
+    /// The planes of the prepared analyzer (see [`Sensor::prepare_analyzer`]).
+    analyzed: Option<AnalyzedPlanes>,
+}
+
+/// Planes combined for one analyzer, `[kind][edge − 1][pixel]`.
+struct AnalyzedPlanes {
+    mueller_bits: [u64; 4],
+    planes: Vec<f64>,
+}
+
+/// What the cached energies were computed for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct EnergyKey {
+    gate: GateSpec,
+    /// First row of the analyzer's Mueller matrix, as bits (exact equality).
+    mueller_bits: [u64; 4],
+    /// First row and number of rows.
+    rows: (usize, usize),
 }
 
 impl Sensor {
@@ -274,6 +304,7 @@ impl Sensor {
         let mut s = Self::from_cube(&result.cube, result.width, result.height, result.time_bins, optics, detector)?;
         s.default_gate = GateSpec::from_gate(&scene.camera.gate);
         s.default_analyzer = scene.camera.analyzer;
+        s.prepare_analyzer(&scene.camera.analyzer);
         Ok(s)
     }
 
@@ -306,13 +337,13 @@ impl Sensor {
             return Err(ConfigError::Optics { field: "pulse_center_s", value: optics.pulse_center_s });
         }
         let planes = build_planes(cube, pixels, bins);
-        let rows_per_block = (BLOCK_PIXELS / width).max(1);
         let v = crate::scene::C_VACUUM_M_PER_S / optics.refractive_index;
         let window_end_s = time_bins.start_s + bins as f64 * time_bins.bin_width_s;
         let max_range_m = 0.5 * v * (window_end_s - optics.pulse_center_s);
         let range_config = RangeConfig { scale_mm: range::scale_for_max_range(max_range_m), ..RangeConfig::default() };
         let range = range::compute(&planes, pixels, &time_bins, &optics, &detector, &range_config);
         noise::warm_up();
+        let _ = poisson_table::tables();
         Ok(Sensor {
             width,
             height,
@@ -326,9 +357,11 @@ impl Sensor {
             range,
             default_gate: GateSpec::default(),
             default_analyzer: Analyzer::default(),
-            scratch: vec![0.0; rows_per_block * width],
+            energy: vec![0.0; pixels],
+            energy_key: None,
+            row_counts: vec![0.0; width],
             roi: Roi { offset_x: 0, offset_y: 0, width, height },
-            rows_per_block,
+            analyzed: None,
         })
     }
 
@@ -429,7 +462,8 @@ impl Sensor {
     pub fn memory_bytes(&self) -> usize {
         self.planes.len() * std::mem::size_of::<f64>()
             + self.range.mm.len() * 2
-            + (self.range.m.len() + self.range.intensity_j.len() + self.scratch.len()) * 8
+            + (self.range.m.len() + self.range.intensity_j.len() + self.energy.len() + self.row_counts.len()) * 8
+            + self.analyzed.as_ref().map_or(0, |a| a.planes.len() * 8)
     }
 
     /// Noise-free energy per pixel (J) received in `gate` through `analyzer`.
@@ -438,9 +472,9 @@ impl Sensor {
         if out.len() != pixels {
             return Err(SensorError::BufferSize { got: out.len() * 8, need: pixels * 8 });
         }
-        let streams = self.streams(&gate::taps(gate, &self.time_bins), analyzer);
+        let (planes, streams) = self.streams(&gate::taps(gate, &self.time_bins), analyzer);
         for (b, chunk) in out.chunks_mut(BLOCK_PIXELS).enumerate() {
-            accumulate(&self.planes, &streams, b * BLOCK_PIXELS, chunk);
+            accumulate(planes, &streams, b * BLOCK_PIXELS, chunk);
         }
         Ok(())
     }
@@ -475,26 +509,40 @@ impl Sensor {
             }
             return Ok(());
         }
-        let streams = self.streams(&gate::taps(gate, &self.time_bins), analyzer);
+        self.update_energy(gate, analyzer);
         let model = DetectorModel::new(&self.detector, &self.optics, gate.integral_s(), self.noise_model);
         let joules = format == PixelFormat::Float32 && self.float_units == Float32Units::Joules;
-        let mut row0 = oy;
-        while row0 < oy + rh {
-            let rows = self.rows_per_block.min(oy + rh - row0);
-            let e = &mut self.scratch[..rows * w];
-            accumulate(&self.planes, &streams, row0 * w, e);
-            for r in 0..rows {
-                let row = row0 + r;
-                let seg = &mut e[r * w..(r + 1) * w];
-                if !joules {
-                    model.apply(seg, frame_id, row as u64);
-                }
-                let dst = &mut out[(row - oy) * rw * bpp..(row - oy + 1) * rw * bpp];
-                model.encode(format, &seg[ox..ox + rw], dst);
+        for row in oy..oy + rh {
+            let energy = &self.energy[row * w..(row + 1) * w];
+            let dst = &mut out[(row - oy) * rw * bpp..(row - oy + 1) * rw * bpp];
+            if joules {
+                model.encode(format, &energy[ox..ox + rw], dst);
+            } else {
+                model.apply(energy, &mut self.row_counts, frame_id, row as u64);
+                model.encode(format, &self.row_counts[ox..ox + rw], dst);
             }
-            row0 += rows;
         }
         Ok(())
+    }
+
+    /// Makes `self.energy` hold the gated energies of `gate` through
+    /// `analyzer` on the rows of the region of interest; nothing to do when
+    /// the last frame had the same gate, analyzer and rows (a fixed gate).
+    fn update_energy(&mut self, gate: &GateSpec, analyzer: &Analyzer) {
+        let m = analyzer_mueller(analyzer)[0];
+        let key = EnergyKey { gate: *gate, mueller_bits: m.map(f64::to_bits), rows: (self.roi.offset_y, self.roi.height) };
+        if self.energy_key == Some(key) {
+            return;
+        }
+        let mut energy = std::mem::take(&mut self.energy);
+        let (planes, streams) = self.streams(&gate::taps(gate, &self.time_bins), analyzer);
+        let w = self.width;
+        let p0 = key.rows.0 * w;
+        for (b, chunk) in energy[p0..p0 + key.rows.1 * w].chunks_mut(BLOCK_PIXELS).enumerate() {
+            accumulate(planes, &streams, p0 + b * BLOCK_PIXELS, chunk);
+        }
+        self.energy = energy;
+        self.energy_key = Some(key);
     }
 
     /// Writes the range image (`Coord3dC16` layout) into `out`.
@@ -545,7 +593,7 @@ impl Sensor {
         let joules = format == PixelFormat::Float32 && self.float_units == Float32Units::Joules;
         let mut buf = self.range.intensity_j.clone();
         if !joules {
-            model.apply(&mut buf, 0, 0);
+            model.expected_counts(&mut buf);
         }
         model.encode(format, &buf, out);
         Ok(())
@@ -641,30 +689,61 @@ impl Sensor {
         );
     }
 
-    /// The weighted plane streams of a gate seen through an analyzer.
-    fn streams(&self, taps: &Taps, analyzer: &Analyzer) -> Streams {
+    /// Prepares frames through `analyzer` (not a real-time operation:
+    /// O(bins × pixels), and 2 × bins × pixels f64 of memory unless the
+    /// analyzer passes Stokes I alone): its Mueller row is folded into the
+    /// planes once, so that its frames read one plane per gate tap instead
+    /// of up to four. One analyzer is prepared at a time (`try_new`
+    /// prepares the scene's); frames through any other read the Stokes
+    /// planes. The two ways agree to rounding (≈ 1e-16 relative), and which
+    /// one a frame takes depends on the prepared analyzer only, so frames
+    /// stay a pure function of their inputs between two calls of this.
+    pub fn prepare_analyzer(&mut self, analyzer: &Analyzer) {
         let m = analyzer_mueller(analyzer)[0];
+        let floor = m[0].abs() * 1e-14;
+        self.energy_key = None;
+        if m[1..].iter().all(|x| x.abs() <= floor) {
+            self.analyzed = None;
+            return;
+        }
+        let mut planes = self.analyzed.take().map(|a| a.planes).unwrap_or_default();
+        combine(&self.planes, self.width * self.height, self.time_bins.bins, &m, &mut planes);
+        self.analyzed = Some(AnalyzedPlanes { mueller_bits: m.map(f64::to_bits), planes });
+    }
+
+    /// The planes and weighted streams of a gate seen through an analyzer.
+    fn streams(&self, taps: &Taps, analyzer: &Analyzer) -> (&[f64], Streams) {
+        let m = analyzer_mueller(analyzer)[0];
+        let pixels = self.width * self.height;
+        let bins = self.time_bins.bins;
+        let mut st = Streams { s: [Stream::default(); MAX_STREAMS], len: 0 };
+        let base = |t: &gate::Tap| {
+            (match t.kind {
+                PlaneKind::First => 0,
+                PlaneKind::Second => bins,
+            }) + (t.edge as usize - 1)
+        };
+        if let Some(a) = self.analyzed.as_ref().filter(|a| a.mueller_bits == m.map(f64::to_bits)) {
+            for t in taps.as_slice() {
+                st.s[st.len] = Stream { offset: base(t) * pixels, weight: t.coef };
+                st.len += 1;
+            }
+            return (&a.planes, st);
+        }
         // Components that cannot matter (|m_s| ≤ 1e-14 · |m_0|, e.g. the
         // cos 90° = 6e-17 of a polarizer at 45°) are skipped; since
         // |Q|, |U|, |V| ≤ I this changes a result by at most 1e-14 relative.
         let floor = m[0].abs() * 1e-14;
-        let pixels = self.width * self.height;
-        let bins = self.time_bins.bins;
-        let mut st = Streams { s: [Stream::default(); MAX_STREAMS], len: 0 };
         for t in taps.as_slice() {
-            let base = match t.kind {
-                PlaneKind::First => 0,
-                PlaneKind::Second => bins,
-            } + (t.edge as usize - 1);
             for (s, &ms) in m.iter().enumerate() {
                 if ms.abs() <= floor || ms == 0.0 {
                     continue;
                 }
-                st.s[st.len] = Stream { offset: (base * 4 + s) * pixels, weight: t.coef * ms };
+                st.s[st.len] = Stream { offset: (base(t) * 4 + s) * pixels, weight: t.coef * ms };
                 st.len += 1;
             }
         }
-        st
+        (&self.planes, st)
     }
 }
 
