@@ -140,15 +140,20 @@ pub fn frame_timing(pixels: usize, bins: usize, frames: usize, format: PixelForm
 }
 
 /// The `undique bench --sensor` report: 128² and 256² detectors, 160 bins,
-/// Mono12, from the cheapest to the full pipeline. Returns the JSON report
+/// Mono12 unless noted: first what `serve` does by default, then from the
+/// cheapest case to the full pipeline. Returns the JSON report
 /// and prints a table unless `json`.
 pub fn run_cli(json: bool) -> serde_json::Value {
     let bins = 160;
-    let cases = |frames: usize| {
+    let cases = |frames: usize| -> [(&str, BenchCase); 8] {
         let f = PixelFormat::Mono12;
         let rect = |noise, noise_model, sweep| BenchCase { frames, format: f, noise, noise_model, ramp_ps: 0, analyzer: false, sweep };
         let exact = NoiseModel::Exact;
         [
+            // What `serve` does by default: the default detector with exact
+            // noise, a fixed rectangular gate (UndGateRise/Fall 0), the
+            // scene's analyzer (none here), Mono16.
+            ("serve default: rect, fixed, exact noise, Mono16", BenchCase { format: PixelFormat::Mono16, ..rect(true, exact, false) }),
             ("rect, fixed gate, no noise", rect(false, exact, false)),
             ("rect, swept gate, no noise", rect(false, exact, true)),
             ("rect, swept gate, exact noise", rect(true, exact, true)),
@@ -161,7 +166,7 @@ pub fn run_cli(json: bool) -> serde_json::Value {
     let mut rows = Vec::new();
     if !json {
         println!("sensor benchmark: gate-to-frame render time, one thread, {bins} bins of {BENCH_BIN_PS} ps, Mono12 unless noted");
-        println!("{:>9} {:<42} {:>9} {:>9} {:>9} {:>9}", "pixels", "case", "mean µs", "median µs", "p99 µs", "CPU µs");
+        println!("{:>9} {:<48} {:>9} {:>9} {:>9} {:>9}", "pixels", "case", "mean µs", "median µs", "p99 µs", "CPU µs");
     }
     for (pixels, frames) in [(128usize, 3000usize), (256, 1000)] {
         let mut b = Bench::new(pixels, bins);
@@ -169,7 +174,7 @@ pub fn run_cli(json: bool) -> serde_json::Value {
             let t = b.run(&case);
             if !json {
                 println!(
-                    "{:>9} {:<42} {:>9.1} {:>9.1} {:>9.1} {:>9}",
+                    "{:>9} {:<48} {:>9.1} {:>9.1} {:>9.1} {:>9}",
                     format!("{pixels}x{pixels}"),
                     name,
                     t.mean_us,

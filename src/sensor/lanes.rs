@@ -527,7 +527,7 @@ mod tests {
     use super::*;
 
     fn xs() -> Vec<f64> {
-        let mut x = vec![1.0, 2.0, 0.5, f64::MIN_POSITIVE, f64::MAX, 1.0 + f64::EPSILON, 1.0 - f64::EPSILON / 2.0, 0.70710678, 1.41421356, 1e-300, 3e300];
+        let mut x = vec![1.0, 2.0, 0.5, f64::MIN_POSITIVE, f64::MAX, 1.0 + f64::EPSILON, 1.0 - f64::EPSILON / 2.0, std::f64::consts::FRAC_1_SQRT_2, std::f64::consts::SQRT_2, 1e-300, 3e300];
         let mut s = 12345u64;
         for _ in 0..20_000 {
             s = crate::engine::source::splitmix64(s);

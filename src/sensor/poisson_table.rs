@@ -355,9 +355,9 @@ pub(super) mod tests {
             let p = coarse_pmf(c);
             assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-14, "coarse mean {c}: {}", p.iter().sum::<f64>() - 1.0);
             let mu = COARSE_STEP * c as f64;
-            for j in 0..OUTSIDE {
+            for (j, &pj) in p.iter().enumerate().take(OUTSIDE) {
                 let want = ln_pmf(mu, coarse_low(c as f64) + j as f64).exp();
-                assert!((p[j] - want).abs() <= 1e-12 * want + 1e-30, "coarse mean {c}, column {j}: {} vs {want}", p[j]);
+                assert!((pj - want).abs() <= 1e-12 * want + 1e-30, "coarse mean {c}, column {j}: {pj} vs {want}");
             }
             let mut got = [0.0; COARSE_COLUMNS];
             for j in 0..COARSE_COLUMNS {
