@@ -358,8 +358,11 @@ fn command_writes_csv_plot_and_summary_and_rejects_bad_input() {
     );
     assert_eq!(csv.lines().count(), 1 + 20, "20 cells of 15 m in the 300 m cloud");
     let svg = std::fs::read_to_string(dir.path().join("ms_ratio.svg")).expect("svg");
-    assert!(svg.starts_with("<?xml") && svg.trim_end().ends_with("</svg>") && svg.matches("<polyline").count() == 2);
-    assert_eq!(svg.matches("stroke-dasharray=\"7 4\"").count(), 2 + 1, "a dashed PVC curve per field and its legend line");
+    assert!(svg.contains("<svg") && svg.trim_end().ends_with("</svg>"), "{svg}");
+    assert!(!svg.contains("plot failed"), "{svg}");
+    // A Monte Carlo curve per field of view and its legend entry.
+    assert!(svg.matches("<polyline").count() >= 2, "{svg}");
+    assert!(svg.contains("\n1 mrad\n") && svg.contains("\n5 mrad\n") && svg.contains("\n20000 photons\n"), "{svg}");
     let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("ms_summary.json")).expect("json")).expect("valid json");
     assert_eq!(summary["photons"], 20000);
     assert!((summary["case"]["optical_depth"].as_f64().unwrap() - 5.25).abs() < 1e-9);

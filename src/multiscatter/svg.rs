@@ -1,34 +1,34 @@
-//! The ratio plot of `undique multiscatter` as a hand-written SVG: total over
-//! single scattering versus penetration depth, one curve per field of view,
-//! with ±1σ error bars, on a log axis when the ratios span more than a
-//! decade. Analytic models (`RatioTable::models`) are drawn as dashed or
-//! dotted lines in the colour of their field of view. SVG is plain text, so
-//! no plotting crate is needed.
+//! The ratio plot of `undique multiscatter`, drawn with plotters' SVG back
+//! end: total over single scattering versus penetration depth, one curve per
+//! field of view, with ±1σ error bars, on a log axis when the ratios span
+//! more than a decade. Analytic models (`RatioTable::models`) are drawn as
+//! dashed lines in the colour of their field of view, one dash pattern per
+//! model. SVG text needs no font files, so the default build stays free of
+//! system libraries.
 
 use super::RatioTable;
-use std::fmt::Write;
+use plotters::coord::ranged1d::ValueFormatter;
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
 
-const WIDTH: f64 = 820.0;
-const HEIGHT: f64 = 540.0;
-const LEFT: f64 = 80.0;
-const RIGHT: f64 = 180.0;
-const TOP: f64 = 50.0;
-const BOTTOM: f64 = 70.0;
+const WIDTH: u32 = 820;
+const HEIGHT: u32 = 540;
+/// Width of the legend column on the right.
+const LEGEND_W: u32 = 180;
 /// Distinguishable on white and in grey-scale print (Okabe–Ito palette).
-const COLOURS: [&str; 8] = ["#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000", "#F0E442"];
-/// Dash patterns of the model curves, in the order of `RatioTable::models`.
-const DASHES: [&str; 3] = ["7 4", "2 3", "10 3 2 3"];
-
-/// Tick positions covering [lo, hi] with a 1-2-5 step, about `target` of them.
-fn ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
-    let span = (hi - lo).max(1e-12);
-    let raw = span / target.max(1) as f64;
-    let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * mag).find(|s| *s >= raw).unwrap_or(10.0 * mag);
-    let first = (lo / step).ceil() as i64;
-    let last = (hi / step + 1e-9).floor() as i64;
-    (first..=last).map(|k| k as f64 * step).collect()
-}
+const COLOURS: [RGBColor; 8] = [
+    RGBColor(0x00, 0x72, 0xB2),
+    RGBColor(0xD5, 0x5E, 0x00),
+    RGBColor(0x00, 0x9E, 0x73),
+    RGBColor(0xCC, 0x79, 0xA7),
+    RGBColor(0xE6, 0x9F, 0x00),
+    RGBColor(0x56, 0xB4, 0xE9),
+    RGBColor(0x00, 0x00, 0x00),
+    RGBColor(0xF0, 0xE4, 0x42),
+];
+/// (dash, gap) in pixels of the model curves, in the order of `RatioTable::models`.
+const DASHES: [(u32, u32); 3] = [(7, 4), (2, 3), (10, 3)];
+const FONT: &str = "sans-serif";
 
 /// A tick label without trailing float noise.
 fn label(x: f64) -> String {
@@ -37,113 +37,91 @@ fn label(x: f64) -> String {
     if s == "-0" { "0".to_string() } else { s.to_string() }
 }
 
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+/// The y range the curves themselves span (not their error bars: one noisy
+/// cell must not flatten the others; bars are clipped to the frame).
+fn y_extent(table: &RatioTable, cells: &[usize]) -> (f64, f64) {
+    let mut lo: f64 = 1.0;
+    let mut hi: f64 = 1.0;
+    let fov_values = table.fovs.iter().flat_map(|c| cells.iter().map(move |&k| c.ratio[k].value));
+    let model_values = table.models.iter().flat_map(|m| m.ratio.iter()).flat_map(|curve| cells.iter().filter_map(move |&k| curve.get(k).copied()));
+    for r in fov_values.chain(model_values).filter(|r| r.is_finite()) {
+        lo = lo.min(r);
+        hi = hi.max(r);
+    }
+    (lo, hi)
 }
 
-/// The plot for `table`, titled `title`.
+/// The plot for `table`, titled `title`, as SVG text.
 pub fn ratio_plot_svg(table: &RatioTable, title: &str) -> String {
+    let mut svg = String::new();
+    if let Err(e) = draw(&mut svg, table, title) {
+        // The SVG back end only fails on its own writer; say so in the file
+        // rather than leaving it empty.
+        svg = format!("<?xml version=\"1.0\"?>\n<svg xmlns=\"http://www.w3.org/2000/svg\"><!-- plot failed: {e} --></svg>\n");
+    }
+    svg
+}
+
+fn draw(svg: &mut String, table: &RatioTable, title: &str) -> Result<(), String> {
     let cells = table.cloud_cells();
     let layout = &table.layout;
     let base = layout.cloud_base_range_m;
-    let x_lo = 0.0;
     let x_hi = cells.last().map_or(1.0, |&k| layout.cell_edges_range_m[k + 1] - base).max(1.0);
-    // The y range follows the curves themselves, not their error bars: one
-    // noisy cell must not flatten the others. Bars are clipped to the frame.
-    let mut y_hi: f64 = 1.0;
-    let mut y_lo: f64 = 1.0;
-    for c in &table.fovs {
-        for &k in &cells {
-            let r = c.ratio[k].value;
-            if r.is_finite() {
-                y_hi = y_hi.max(r);
-                y_lo = y_lo.min(r);
-            }
-        }
-    }
-    for m in &table.models {
-        for curve in &m.ratio {
-            for &k in &cells {
-                if let Some(&r) = curve.get(k).filter(|r| r.is_finite()) {
-                    y_hi = y_hi.max(r);
-                    y_lo = y_lo.min(r);
-                }
-            }
-        }
-    }
+    let (y_min, y_max) = y_extent(table, &cells);
     // Ratios spanning more than a decade read better on a log axis.
-    let log_y = y_hi / y_lo.max(1e-12) > 8.0;
-    let (y_lo, y_hi, y_ticks) = if log_y {
-        let lo = 10f64.powf(y_lo.log10().floor());
-        let hi = y_hi * 1.15;
-        let mut t = Vec::new();
-        let mut decade = lo;
-        while decade <= hi {
-            for m in [1.0, 2.0, 5.0] {
-                let v = m * decade;
-                if v >= lo && v <= hi {
-                    t.push(v);
-                }
-            }
-            decade *= 10.0;
-        }
-        (lo, hi, t)
+    let log_y = y_max / y_min.max(1e-12) > 8.0;
+    let root = SVGBackend::with_string(svg, (WIDTH, HEIGHT)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let (plot_area, legend_area) = root.split_horizontally(WIDTH - LEGEND_W);
+    let y_label = format!("total / single-scattering return{}", if log_y { " (log scale)" } else { "" });
+    let mut builder = ChartBuilder::on(&plot_area);
+    builder.caption(title, (FONT, 15)).margin(12).x_label_area_size(45).y_label_area_size(70);
+    if log_y {
+        let y_lo = 10f64.powf(y_min.log10().floor());
+        let chart = builder.build_cartesian_2d(0.0..x_hi, (y_lo..y_max * 1.15).log_scale()).map_err(|e| e.to_string())?;
+        curves(chart, table, &cells, (y_lo, y_max * 1.15), &y_label)?;
     } else {
-        let pad = 0.05 * (y_hi - y_lo).max(0.1);
-        let t = ticks(y_lo - pad, y_hi + pad, 8);
-        let lo = t.first().copied().unwrap_or(y_lo).min(y_lo - pad);
-        let hi = t.last().copied().unwrap_or(y_hi).max(y_hi + pad);
-        (lo, hi, t)
-    };
-    let x_ticks = ticks(x_lo, x_hi, 6);
-
-    let plot_w = WIDTH - LEFT - RIGHT;
-    let plot_h = HEIGHT - TOP - BOTTOM;
-    let px = |x: f64| LEFT + (x - x_lo) / (x_hi - x_lo) * plot_w;
-    let py = |y: f64| {
-        let f = if log_y { (y.max(1e-3 * y_lo).ln() - y_lo.ln()) / (y_hi.ln() - y_lo.ln()) } else { (y - y_lo) / (y_hi - y_lo) };
-        TOP + (1.0 - f) * plot_h
-    };
-
-    let mut s = String::new();
-    let _ = writeln!(s, r#"<?xml version="1.0" encoding="UTF-8"?>"#);
-    let _ = writeln!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{HEIGHT}" viewBox="0 0 {WIDTH} {HEIGHT}" font-family="Helvetica, Arial, sans-serif" font-size="13">"#
-    );
-    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = writeln!(s, r#"<defs><clipPath id="frame"><rect x="{LEFT}" y="{TOP}" width="{plot_w}" height="{plot_h}"/></clipPath></defs>"#);
-    let _ = writeln!(s, r#"<text x="{}" y="28" text-anchor="middle" font-size="15">{}</text>"#, LEFT + 0.5 * plot_w, escape(title));
-
-    // Grid, ticks and labels.
-    for &x in &x_ticks {
-        let xp = px(x);
-        let _ = writeln!(s, r##"<line x1="{xp:.2}" y1="{TOP}" x2="{xp:.2}" y2="{:.2}" stroke="#e0e0e0"/>"##, TOP + plot_h);
-        let _ = writeln!(s, r##"<line x1="{xp:.2}" y1="{:.2}" x2="{xp:.2}" y2="{:.2}" stroke="black"/>"##, TOP + plot_h, TOP + plot_h + 5.0);
-        let _ = writeln!(s, r#"<text x="{xp:.2}" y="{:.2}" text-anchor="middle">{}</text>"#, TOP + plot_h + 20.0, label(x));
+        let pad = 0.05 * (y_max - y_min).max(0.1);
+        let chart = builder.build_cartesian_2d(0.0..x_hi, (y_min - pad)..(y_max + pad)).map_err(|e| e.to_string())?;
+        curves(chart, table, &cells, (y_min - pad, y_max + pad), &y_label)?;
     }
-    for &y in &y_ticks {
-        let yp = py(y);
-        let _ = writeln!(s, r##"<line x1="{LEFT}" y1="{yp:.2}" x2="{:.2}" y2="{yp:.2}" stroke="#e0e0e0"/>"##, LEFT + plot_w);
-        let _ = writeln!(s, r##"<line x1="{:.2}" y1="{yp:.2}" x2="{LEFT}" y2="{yp:.2}" stroke="black"/>"##, LEFT - 5.0);
-        let _ = writeln!(s, r#"<text x="{:.2}" y="{:.2}" text-anchor="end">{}</text>"#, LEFT - 8.0, yp + 4.5, label(y));
-    }
+    legend(&legend_area, table).map_err(|e| e.to_string())?;
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Grid, the Monte Carlo curves with their bars, and the model curves, on
+/// either y axis (linear or log).
+fn curves<DB, Y>(
+    mut chart: ChartContext<'_, DB, Cartesian2d<RangedCoordf64, Y>>,
+    table: &RatioTable,
+    cells: &[usize],
+    (y_lo, y_hi): (f64, f64),
+    y_label: &str,
+) -> Result<(), String>
+where
+    DB: DrawingBackend,
+    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let layout = &table.layout;
+    chart
+        .configure_mesh()
+        .x_desc("penetration depth into the cloud (m)")
+        .y_desc(y_label)
+        .x_label_formatter(&|x| label(*x))
+        .y_label_formatter(&|y| label(*y))
+        .label_style((FONT, 13))
+        .light_line_style(WHITE.mix(0.0))
+        .bold_line_style(RGBColor(0xe0, 0xe0, 0xe0))
+        .draw()
+        .map_err(err)?;
     if y_lo < 1.0 && y_hi > 1.0 {
-        let yp = py(1.0);
-        let _ = writeln!(s, r##"<line x1="{LEFT}" y1="{yp:.2}" x2="{:.2}" y2="{yp:.2}" stroke="#888" stroke-dasharray="4 3"/>"##, LEFT + plot_w);
+        let x_hi = chart.x_range().end;
+        chart
+            .draw_series(DashedLineSeries::new([(0.0, 1.0), (x_hi, 1.0)], 4, 3, RGBColor(0x88, 0x88, 0x88).into()))
+            .map_err(err)?;
     }
-    let _ = writeln!(s, r#"<rect x="{LEFT}" y="{TOP}" width="{plot_w}" height="{plot_h}" fill="none" stroke="black"/>"#);
-    let _ = writeln!(s, r#"<text x="{:.2}" y="{:.2}" text-anchor="middle">penetration depth into the cloud (m)</text>"#, LEFT + 0.5 * plot_w, HEIGHT - 22.0);
-    let _ = writeln!(
-        s,
-        r#"<text x="22" y="{:.2}" text-anchor="middle" transform="rotate(-90 22 {:.2})">total / single-scattering return{}</text>"#,
-        TOP + 0.5 * plot_h,
-        TOP + 0.5 * plot_h,
-        if log_y { " (log scale)" } else { "" }
-    );
-
-    // Curves with error bars, clipped to the frame.
-    let _ = writeln!(s, r#"<g clip-path="url(#frame)">"#);
+    let clip = |y: f64| y.clamp(y_lo, y_hi);
     for (i, c) in table.fovs.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
         let points: Vec<(f64, f64, f64)> = cells
@@ -151,68 +129,57 @@ pub fn ratio_plot_svg(table: &RatioTable, title: &str) -> String {
             .filter(|&&k| c.ratio[k].value.is_finite())
             .map(|&k| (layout.cell_depth_m(k), c.ratio[k].value, c.ratio[k].stderr))
             .collect();
-        for &(x, y, e) in &points {
-            if e.is_finite() && e > 0.0 {
-                let _ = writeln!(
-                    s,
-                    r#"<line x1="{xp:.2}" y1="{:.2}" x2="{xp:.2}" y2="{:.2}" stroke="{colour}" stroke-width="1" opacity="0.6"/>"#,
-                    py(y - e),
-                    py(y + e),
-                    xp = px(x)
-                );
-            }
-        }
-        let path: Vec<String> = points.iter().map(|&(x, y, _)| format!("{:.2},{:.2}", px(x), py(y))).collect();
-        if !path.is_empty() {
-            let _ = writeln!(s, r#"<polyline fill="none" stroke="{colour}" stroke-width="1.8" points="{}"/>"#, path.join(" "));
-        }
+        let bars = points
+            .iter()
+            .filter(|p| p.2.is_finite() && p.2 > 0.0)
+            .map(|&(x, y, e)| PathElement::new(vec![(x, clip(y - e)), (x, clip(y + e))], colour.mix(0.6)));
+        chart.draw_series(bars).map_err(err)?;
+        chart.draw_series(LineSeries::new(points.iter().map(|&(x, y, _)| (x, y)), colour.stroke_width(2))).map_err(err)?;
     }
     for (j, m) in table.models.iter().enumerate() {
+        let (dash, gap) = DASHES[j % DASHES.len()];
         for (i, curve) in m.ratio.iter().enumerate() {
             let colour = COLOURS[i % COLOURS.len()];
-            let path: Vec<String> = cells
+            let points: Vec<(f64, f64)> = cells
                 .iter()
-                .filter_map(|&k| curve.get(k).filter(|r| r.is_finite()).map(|&r| format!("{:.2},{:.2}", px(layout.cell_depth_m(k)), py(r))))
+                .filter_map(|&k| curve.get(k).filter(|r| r.is_finite()).map(|&r| (layout.cell_depth_m(k), r)))
                 .collect();
-            if !path.is_empty() {
-                let _ = writeln!(
-                    s,
-                    r#"<path fill="none" stroke="{colour}" stroke-width="1.4" stroke-dasharray="{}" d="M{}"/>"#,
-                    DASHES[j % DASHES.len()],
-                    path.join(" L")
-                );
-            }
+            chart.draw_series(DashedLineSeries::new(points, dash, gap, colour.stroke_width(2))).map_err(err)?;
         }
     }
-    let _ = writeln!(s, "</g>");
+    Ok(())
+}
 
-    // Legend.
-    let lx = LEFT + plot_w + 20.0;
-    let _ = writeln!(s, r#"<text x="{lx:.2}" y="{:.2}">receiver FOV</text>"#, TOP + 14.0);
-    let _ = writeln!(s, r#"<text x="{lx:.2}" y="{:.2}">(half-angle)</text>"#, TOP + 30.0);
-    for (i, f) in layout.fov_mrad.iter().enumerate() {
-        let y = TOP + 55.0 + 22.0 * i as f64;
-        let colour = COLOURS[i % COLOURS.len()];
-        let _ = writeln!(s, r#"<line x1="{lx:.2}" y1="{y:.2}" x2="{:.2}" y2="{y:.2}" stroke="{colour}" stroke-width="2.5"/>"#, lx + 28.0);
-        let _ = writeln!(s, r#"<text x="{:.2}" y="{:.2}">{} mrad</text>"#, lx + 36.0, y + 4.5, label(*f));
+/// The legend column: the fields of view, what the bars are, the photon
+/// count, and each model's dash pattern and label.
+fn legend<DB: DrawingBackend>(area: &DrawingArea<DB, plotters::coord::Shift>, table: &RatioTable) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let text = |s: &str, x: i32, y: i32, size: u32| Text::new(s.to_string(), (x, y), (FONT, size).into_font());
+    let x0 = 10;
+    area.draw(&text("receiver FOV", x0, 50, 13))?;
+    area.draw(&text("(half-angle)", x0, 66, 13))?;
+    let fovs = &table.layout.fov_mrad;
+    for (i, f) in fovs.iter().enumerate() {
+        let y = 96 + 22 * i as i32;
+        area.draw(&PathElement::new(vec![(x0, y), (x0 + 28, y)], COLOURS[i % COLOURS.len()].stroke_width(3)))?;
+        area.draw(&text(&format!("{} mrad", label(*f)), x0 + 36, y - 7, 13))?;
     }
-    let note_y = TOP + 55.0 + 22.0 * layout.fov_mrad.len() as f64 + 10.0;
-    let _ = writeln!(s, r#"<text x="{lx:.2}" y="{note_y:.2}" font-size="11">bars: ±1 standard error</text>"#);
-    let _ = writeln!(s, r#"<text x="{lx:.2}" y="{:.2}" font-size="11">{} photons</text>"#, note_y + 15.0, table.histories);
+    let note_y = 96 + 22 * fovs.len() as i32;
+    area.draw(&text("bars: ±1 standard error", x0, note_y, 11))?;
+    area.draw(&text(&format!("{} photons", table.histories), x0, note_y + 15, 11))?;
     for (j, m) in table.models.iter().enumerate() {
-        let y = note_y + 40.0 + 30.0 * j as f64;
-        let _ = writeln!(
-            s,
-            r##"<line x1="{lx:.2}" y1="{y:.2}" x2="{:.2}" y2="{y:.2}" stroke="#333" stroke-width="1.4" stroke-dasharray="{}"/>"##,
-            lx + 28.0,
-            DASHES[j % DASHES.len()]
-        );
+        let y = note_y + 48 + 34 * j as i32;
+        let (dash, gap) = DASHES[j % DASHES.len()];
+        let mut x = x0;
+        while x < x0 + 28 {
+            let end = (x + dash as i32).min(x0 + 28);
+            area.draw(&PathElement::new(vec![(x, y), (end, y)], RGBColor(0x33, 0x33, 0x33).stroke_width(2)))?;
+            x = end + gap as i32;
+        }
         for (n, line) in m.label.split('\n').enumerate() {
-            let _ = writeln!(s, r#"<text x="{:.2}" y="{:.2}" font-size="11">{}</text>"#, lx + 34.0, y + 4.0 + 13.0 * n as f64, escape(line));
+            area.draw(&text(line, x0 + 34, y - 6 + 13 * n as i32, 11))?;
         }
     }
-    let _ = writeln!(s, "</svg>");
-    s
+    Ok(())
 }
 
 #[cfg(test)]
@@ -220,11 +187,9 @@ mod tests {
     use super::*;
 
     #[test]
-    fn ticks_are_round() {
-        assert_eq!(ticks(0.0, 300.0, 6), vec![0.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0]);
-        let t = ticks(0.93, 4.2, 8);
-        assert_eq!(t.first().copied(), Some(1.0));
+    fn labels_are_round() {
         assert_eq!(label(0.5), "0.5");
         assert_eq!(label(100.0), "100");
+        assert_eq!(label(-0.0), "0");
     }
 }
