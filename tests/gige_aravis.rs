@@ -1,5 +1,6 @@
 //! The GigE Vision link against a host nobody on this project wrote:
-//! Aravis 0.8 (Debian's `aravis-tools-cli`, `gir1.2-aravis-0.8`). On
+//! Aravis 0.8 (Debian's `aravis-tools-cli`, `aravis-tools` for
+//! arv-camera-test and arv-test, `gir1.2-aravis-0.8`). On
 //! 127.0.0.1:3956, with the embedded default scene (noise off):
 //! `arv-tool-0.8` discovers the emulator, reads and writes features (gate,
 //! exposure, pixel format, gain, black level, range scale, the region of
@@ -32,7 +33,7 @@ fn skip(why: &str) -> bool {
     if std::env::var("UNDIQUE_REQUIRE_ARAVIS").as_deref() == Ok("1") {
         panic!("UNDIQUE_REQUIRE_ARAVIS=1 but {why}");
     }
-    eprintln!("skipped: {why} (apt install aravis-tools-cli gir1.2-aravis-0.8 python3-gi)");
+    eprintln!("skipped: {why} (apt install aravis-tools-cli aravis-tools gir1.2-aravis-0.8 python3-gi)");
     true
 }
 
