@@ -173,6 +173,21 @@ struct RenderArgs {
     #[arg(long, conflicts_with = "shard")]
     mpi: bool,
 
+    /// How image.png is scaled: percentile[:P] (colour picture, linear from 0
+    /// to the P-th percentile of the positive pixels, default P = 98), log[:DECADES]
+    /// (colour, DECADES below the brightest pixel, default 3), max (colour, linear
+    /// to the brightest pixel) or linear (the exact 16-bit grayscale image,
+    /// brightest pixel = 65535, J per count in its Comment chunk).
+    #[arg(long, value_name = "SCALE", default_value = "percentile", value_parser = output::ImageScale::parse,
+          conflicts_with_all = ["shard", "mpi"])]
+    image_scale: output::ImageScale,
+
+    /// Also write contact_sheet.png: the gated image at STEPS gate delays
+    /// from START_NS to END_NS (the scene's gate width), on one scale.
+    #[arg(long, value_name = "START_NS:END_NS:STEPS", value_parser = output::GateSweep::parse,
+          conflicts_with_all = ["shard", "mpi"])]
+    gate_sweep: Option<output::GateSweep>,
+
     /// No progress display on stderr.
     #[arg(long, short = 'q')]
     quiet: bool,
@@ -367,7 +382,8 @@ fn run_render(args: RenderArgs) -> Result<(), CliError> {
         return Ok(());
     }
     let result = render_with_progress(scene, &opts, args.mode, args.quiet)?;
-    let files = output::write_outputs(&out_dir, scene, &result)?;
+    let options = output::OutputOptions { image_scale: args.image_scale, gate_sweep: args.gate_sweep };
+    let files = output::write_outputs_with(&out_dir, scene, &result, &options)?;
     print_report(&files.dir, &result);
     Ok(())
 }

@@ -1,12 +1,14 @@
 //! The output writers on a small hand-made render result: every file is
-//! read back and checked against the values that went in.
+//! read back and checked against the values that went in. `image.png` is
+//! checked here in its exact form (`--image-scale linear`, 16-bit); the
+//! default colour picture is checked in tests/output_pictures.rs.
 
 use glam::DVec3;
 use std::fs;
 use std::io::BufReader;
 use std::path::Path;
 use undique::engine::result::{EnergyBudget, RenderResult, Tally, ORDER_CLASSES};
-use undique::output::{read_npy_f32, write_outputs, OutputError};
+use undique::output::{gated_image_counts, read_npy_f32, write_outputs, write_outputs_with, ImageScale, OutputError, OutputOptions};
 use undique::scene::*;
 
 const BINS: usize = 3;
@@ -113,6 +115,11 @@ fn test_gate() -> Gate {
     Gate { delay_s: 12e-9, width_s: 3e-9 }
 }
 
+/// The options that write the exact 16-bit linear `image.png`.
+fn linear() -> OutputOptions {
+    OutputOptions { image_scale: ImageScale::Linear16, gate_sweep: None }
+}
+
 fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&fs::read_to_string(path).unwrap()).unwrap()
 }
@@ -126,6 +133,18 @@ fn read_png(path: &Path) -> (png::OutputInfo, Vec<u16>) {
     (info, counts)
 }
 
+/// The text of a PNG's tEXt/iTXt chunk `key`.
+fn png_text(path: &Path, key: &str) -> String {
+    let decoder = png::Decoder::new(BufReader::new(fs::File::open(path).unwrap()));
+    let reader = decoder.read_info().unwrap();
+    let info = reader.info();
+    if let Some(t) = info.uncompressed_latin1_text.iter().find(|t| t.keyword == key) {
+        return t.text.clone();
+    }
+    let t = info.utf8_text.iter().find(|t| t.keyword == key).unwrap_or_else(|| panic!("no {key} chunk"));
+    t.get_text().unwrap()
+}
+
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() <= 1e-12 * a.abs().max(b.abs())
 }
@@ -136,13 +155,13 @@ fn all_files_round_trip() {
     let dir = tmp.path().join("nested").join("run");
     let scene = test_scene(test_gate(), Analyzer::default());
     let result = test_result(&scene);
-    let files = write_outputs(&dir, &scene, &result).unwrap();
+    let files = write_outputs_with(&dir, &scene, &result, &linear()).unwrap();
 
-    // Exactly the five files, no temporary leftovers.
+    // Exactly the six files, no temporary leftovers.
     let mut names: Vec<String> =
         fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
     names.sort();
-    assert_eq!(names, ["cube.json", "cube.npy", "image.png", "summary.json", "waveform.csv"]);
+    assert_eq!(names, ["cube.json", "cube.npy", "image.png", "summary.json", "waveform.csv", "waveform.png"]);
     for f in files.all() {
         assert!(f.is_file(), "{}", f.display());
     }
@@ -184,7 +203,11 @@ fn all_files_round_trip() {
             assert!((got - expected).abs() <= 1.0, "pixel ({row},{col}): {got} vs {expected}");
         }
     }
-    assert!(close(files.image_j_per_count, max_j / 65535.0));
+    assert!(close(files.image_j_per_count.unwrap(), max_j / 65535.0));
+    // The linear option is the 16-bit image of before, count for count.
+    assert_eq!(counts, gated_image_counts(&result, &scene).counts);
+    let comment = png_text(&files.image_png, "Comment");
+    assert_eq!(comment, format!("linear scale, {:e} J per count", files.image_j_per_count.unwrap()));
 
     // waveform.csv
     let csv = fs::read_to_string(&files.waveform_csv).unwrap();
@@ -272,9 +295,11 @@ fn all_files_round_trip() {
         assert!(vr[key].is_u64(), "variance_reduction lacks {key}: {vr}");
     }
     assert_eq!(budget["absorbed_medium_j"], 0.2);
-    assert!(close(s["image_j_per_count"].as_f64().unwrap(), files.image_j_per_count));
+    assert!(close(s["image_j_per_count"].as_f64().unwrap(), files.image_j_per_count.unwrap()));
+    assert_eq!(s["image_scale"]["scale"], "linear");
+    assert!(close(s["image_scale"]["top_j"].as_f64().unwrap(), max_j));
     let listed: Vec<&str> = s["files"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
-    for name in ["cube.npy", "cube.json", "image.png", "waveform.csv", "summary.json"] {
+    for name in ["cube.npy", "cube.json", "image.png", "waveform.csv", "waveform.png", "summary.json"] {
         assert!(listed.contains(&name), "files lacks {name}");
     }
 
@@ -295,11 +320,11 @@ fn all_files_round_trip() {
     let reference = c["stokes_reference"].as_str().unwrap();
     assert!(reference.contains("right") && reference.contains("before the analyzer"));
     assert!(c["range_of_time"].as_str().unwrap().contains("c t / (2 n)"));
-    assert!(close(c["image_j_per_count"].as_f64().unwrap(), files.image_j_per_count));
+    assert!(close(c["image_j_per_count"].as_f64().unwrap(), files.image_j_per_count.unwrap()));
 
     // Writing again over existing files works and leaves no temporaries.
     write_outputs(&dir, &scene, &result).unwrap();
-    assert_eq!(fs::read_dir(&dir).unwrap().count(), 5);
+    assert_eq!(fs::read_dir(&dir).unwrap().count(), 6);
 }
 
 #[test]
@@ -310,9 +335,9 @@ fn image_applies_the_scene_analyzer() {
     let analyzer = Analyzer { retarder: None, polarizer: Some(Polarizer { axis_rad: 0.0 }) };
     let scene = test_scene(test_gate(), analyzer);
     let result = test_result(&scene);
-    let files = write_outputs(tmp.path(), &scene, &result).unwrap();
+    let files = write_outputs_with(tmp.path(), &scene, &result, &linear()).unwrap();
     let max_j = 0.75 * (intensity(1, 1, 2) + 0.5 * intensity(2, 1, 2));
-    assert!((files.image_j_per_count / (max_j / 65535.0) - 1.0).abs() < 1e-9);
+    assert!((files.image_j_per_count.unwrap() / (max_j / 65535.0) - 1.0).abs() < 1e-9);
 }
 
 #[test]
@@ -320,11 +345,11 @@ fn empty_gate_gives_a_black_image() {
     let tmp = tempfile::tempdir().unwrap();
     let scene = test_scene(Gate { delay_s: 1e-6, width_s: 1e-9 }, Analyzer::default());
     let result = test_result(&scene);
-    let files = write_outputs(tmp.path(), &scene, &result).unwrap();
+    let files = write_outputs_with(tmp.path(), &scene, &result, &linear()).unwrap();
     let (info, counts) = read_png(&files.image_png);
     assert_eq!((info.width, info.height), (WIDTH as u32, HEIGHT as u32));
     assert!(counts.iter().all(|&c| c == 0));
-    assert_eq!(files.image_j_per_count, 0.0);
+    assert_eq!(files.image_j_per_count, Some(0.0));
     assert_eq!(read_json(&files.summary_json)["image_j_per_count"], 0.0);
 }
 

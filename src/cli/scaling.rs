@@ -185,6 +185,8 @@ pub fn print(m: &Measured, bandwidth_gbit: f64) {
 /// efficiency against ranks for several photon counts.
 pub fn draw(m: &Measured, bandwidth_gbit: f64, path: &Path) -> Result<(), String> {
     let bw = bandwidth_gbit * 1e9 / 8.0;
+    // plotters draws text with the font undique embeds (no system fonts).
+    undique::output::picture::register_fonts();
     let root = SVGBackend::new(path, (960, 400)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let (left, right) = root.split_horizontally(400);

@@ -2,8 +2,8 @@
 //! (run statistics).
 
 use super::csv::range_of_time_m;
-use super::png::GrayImage16;
-use super::{write_bytes_atomic, OutputError, ALL_FILES, CUBE_NPY, IMAGE_PNG};
+use super::png::ImageReport;
+use super::{write_bytes_atomic, OutputError, OutputOptions, CUBE_NPY, IMAGE_PNG};
 use crate::engine::result::RenderResult;
 use crate::numbers::round_sig;
 use crate::scene::Scene;
@@ -31,7 +31,7 @@ fn write_json(path: &Path, value: &Value) -> Result<(), OutputError> {
     write_bytes_atomic(path, text.as_bytes())
 }
 
-pub(super) fn write_cube_json(path: &Path, r: &RenderResult, image: &GrayImage16) -> Result<(), OutputError> {
+pub(super) fn write_cube_json(path: &Path, r: &RenderResult, image: &ImageReport) -> Result<(), OutputError> {
     let tb = r.time_bins;
     let value = json!({
         "file": CUBE_NPY,
@@ -66,7 +66,9 @@ pub(super) fn write_summary_json(
     path: &Path,
     scene: &Scene,
     r: &RenderResult,
-    image: &GrayImage16,
+    image: &ImageReport,
+    files: &[String],
+    options: &OutputOptions,
 ) -> Result<(), OutputError> {
     let n = r.photons;
     let by_order = |f: &dyn Fn(usize) -> [f64; 4]| {
@@ -96,9 +98,14 @@ pub(super) fn write_summary_json(
         "statistics": r.statistics,
         "image_j_per_count": image.j_per_count,
         "image_max_j": image.max_j,
+        "image_scale": image,
         "image_gate_ns": [round_sig(gate.delay_s * 1e9), round_sig((gate.delay_s + gate.width_s) * 1e9)],
         "image_analyzer": scene.camera.analyzer,
-        "files": ALL_FILES,
+        "gate_sweep_ns": options.gate_sweep.map(|s| json!({
+            "delays_ns": s.delays_s().iter().map(|d| round_sig(d * 1e9)).collect::<Vec<_>>(),
+            "width_ns": round_sig(gate.width_s * 1e9),
+        })),
+        "files": files,
     });
     write_json(path, &value)
 }

@@ -4,8 +4,11 @@
 //!
 //! * `cube.npy` — the image cube `[bin][row][col][stokes]`, float32, J;
 //! * `cube.json` — the cube's axes, units and polarization reference;
-//! * `image.png` — the gated, analyzed energy image, 16-bit grayscale;
+//! * `image.png` — the gated, analyzed energy image: a tone-mapped colour
+//!   picture with a caption (default), or 16-bit linear grayscale;
 //! * `waveform.csv` — the detector-integrated waveform per scattering order;
+//! * `waveform.png` — the same, plotted on a log scale with ±1σ bands;
+//! * `contact_sheet.png` — with a gate sweep only: the gated frames;
 //! * `summary.json` — run statistics, received energy, energy budget.
 //!
 //! Every file is written under a temporary name in the same directory and
@@ -17,10 +20,15 @@ mod csv;
 mod json;
 mod npy;
 pub mod partial;
+pub mod picture;
+pub mod plot;
 mod png;
+mod run_pictures;
+pub mod tone;
 
 pub use self::npy::{npy_header, read_npy_f32};
-pub use self::png::{gated_image_counts, GrayImage16};
+pub use self::png::{gated_image_counts, GrayImage16, ImageReport, ImageScale};
+pub use self::run_pictures::{GateSweep, MAX_SWEEP_STEPS};
 
 use crate::engine::result::{RenderResult, ORDER_CLASSES};
 use crate::scene::Scene;
@@ -33,10 +41,22 @@ pub const CUBE_NPY: &str = "cube.npy";
 pub const CUBE_JSON: &str = "cube.json";
 pub const IMAGE_PNG: &str = "image.png";
 pub const WAVEFORM_CSV: &str = "waveform.csv";
+pub const WAVEFORM_PNG: &str = "waveform.png";
+pub const CONTACT_SHEET_PNG: &str = "contact_sheet.png";
 pub const SUMMARY_JSON: &str = "summary.json";
 
-/// All files `write_outputs` produces, in the order they are written.
-pub const ALL_FILES: [&str; 5] = [CUBE_NPY, IMAGE_PNG, WAVEFORM_CSV, CUBE_JSON, SUMMARY_JSON];
+/// The files `write_outputs` always produces, in the order they are written
+/// (`contact_sheet.png`, with a gate sweep, comes before `cube.json`).
+pub const ALL_FILES: [&str; 6] = [CUBE_NPY, IMAGE_PNG, WAVEFORM_CSV, WAVEFORM_PNG, CUBE_JSON, SUMMARY_JSON];
+
+/// Choices about the pictures (the numbers files do not depend on them).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct OutputOptions {
+    /// How `image.png` is scaled.
+    pub image_scale: ImageScale,
+    /// Gate delays for `contact_sheet.png`; none: no contact sheet.
+    pub gate_sweep: Option<GateSweep>,
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum OutputError {
@@ -78,44 +98,78 @@ pub struct OutputFiles {
     pub cube_json: PathBuf,
     pub image_png: PathBuf,
     pub waveform_csv: PathBuf,
+    pub waveform_png: PathBuf,
+    /// Written only with a gate sweep.
+    pub contact_sheet_png: Option<PathBuf>,
     pub summary_json: PathBuf,
-    /// Energy of one count in `image.png`, J (0 when the image is all black).
-    pub image_j_per_count: f64,
+    /// How `image.png` was scaled, with its numbers.
+    pub image: ImageReport,
+    /// Energy of one count in `image.png`, J, for the linear 16-bit image
+    /// (0 when it is all black); `None` for the default colour picture.
+    pub image_j_per_count: Option<f64>,
 }
 
 impl OutputFiles {
     /// Every file written, in writing order.
-    pub fn all(&self) -> [&Path; 5] {
-        [&self.cube_npy, &self.image_png, &self.waveform_csv, &self.cube_json, &self.summary_json]
+    pub fn all(&self) -> Vec<&Path> {
+        let mut v: Vec<&Path> = vec![&self.cube_npy, &self.image_png, &self.waveform_csv, &self.waveform_png];
+        v.extend(self.contact_sheet_png.as_deref());
+        v.extend([self.cube_json.as_path(), self.summary_json.as_path()]);
+        v
+    }
+
+    /// The names of the files written, in writing order.
+    pub fn names(&self) -> Vec<String> {
+        self.all().iter().filter_map(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned()).collect()
     }
 }
 
 /// Writes all output files for `result` (rendered from `scene`) into `dir`,
 /// creating it (and its parents) if missing. The scene supplies the camera
 /// gate and analyzer for `image.png`; everything else comes from `result`.
+/// The pictures are drawn with the default [`OutputOptions`].
 pub fn write_outputs(dir: &Path, scene: &Scene, result: &RenderResult) -> Result<OutputFiles, OutputError> {
+    write_outputs_with(dir, scene, result, &OutputOptions::default())
+}
+
+/// [`write_outputs`] with a choice of image scale and an optional gate sweep.
+pub fn write_outputs_with(dir: &Path, scene: &Scene, result: &RenderResult, options: &OutputOptions) -> Result<OutputFiles, OutputError> {
     check_consistency(result)?;
+    if let Some(sweep) = &options.gate_sweep {
+        sweep.check()?;
+    }
     fs::create_dir_all(dir).map_err(OutputError::io("create directory", dir))?;
 
+    let cube_npy = dir.join(CUBE_NPY);
+    npy::write_cube(&cube_npy, result)?;
+    let image_png = dir.join(IMAGE_PNG);
+    let image = self::png::write_image(&image_png, scene, result, options.image_scale)?;
+    let waveform_csv = dir.join(WAVEFORM_CSV);
+    csv::write_waveform(&waveform_csv, result)?;
+    let waveform_png = dir.join(WAVEFORM_PNG);
+    run_pictures::write_waveform_png(&waveform_png, scene, result)?;
+    let contact_sheet_png = match &options.gate_sweep {
+        Some(sweep) => {
+            let path = dir.join(CONTACT_SHEET_PNG);
+            run_pictures::write_contact_sheet(&path, scene, result, sweep)?;
+            Some(path)
+        }
+        None => None,
+    };
     let files = OutputFiles {
         dir: dir.to_path_buf(),
-        cube_npy: dir.join(CUBE_NPY),
+        cube_npy,
         cube_json: dir.join(CUBE_JSON),
-        image_png: dir.join(IMAGE_PNG),
-        waveform_csv: dir.join(WAVEFORM_CSV),
+        image_png,
+        waveform_csv,
+        waveform_png,
+        contact_sheet_png,
         summary_json: dir.join(SUMMARY_JSON),
-        image_j_per_count: 0.0,
+        image_j_per_count: image.j_per_count,
+        image,
     };
-
-    npy::write_cube(&files.cube_npy, result)?;
-
-    let image = gated_image_counts(result, scene);
-    self::png::write_png16(&files.image_png, &image)?;
-    let files = OutputFiles { image_j_per_count: image.j_per_count, ..files };
-
-    csv::write_waveform(&files.waveform_csv, result)?;
-    json::write_cube_json(&files.cube_json, result, &image)?;
-    json::write_summary_json(&files.summary_json, scene, result, &image)?;
+    json::write_cube_json(&files.cube_json, result, &files.image)?;
+    json::write_summary_json(&files.summary_json, scene, result, &files.image, &files.names(), options)?;
     Ok(files)
 }
 
