@@ -1,6 +1,6 @@
 //! The pictures `render` writes (image.png as a colour picture, waveform.png,
 //! contact_sheet.png) and the drawing API the gallery calls: the files exist,
-//! decode as 8-bit RGB PNGs of modest size, say their scale in words and in
+//! decode as 8-bit palette PNGs of modest size, say their scale in words and in
 //! summary.json, and the command line refuses bad picture options clearly.
 
 use std::fs;
@@ -21,6 +21,8 @@ fn repo(path: &str) -> PathBuf {
 fn decode(path: &Path) -> (u32, u32, png::ColorType, png::BitDepth, Vec<u8>, Option<String>) {
     let mut decoder = png::Decoder::new(BufReader::new(fs::File::open(path).unwrap()));
     decoder.set_ignore_text_chunk(false);
+    // Palette pictures come back as RGB.
+    decoder.set_transformations(png::Transformations::EXPAND);
     let mut reader = decoder.read_info().unwrap();
     let comment = {
         let info = reader.info();
@@ -36,9 +38,11 @@ fn decode(path: &Path) -> (u32, u32, png::ColorType, png::BitDepth, Vec<u8>, Opt
     (info.width, info.height, info.color_type, info.bit_depth, buf, comment)
 }
 
-fn assert_rgb8(path: &Path, max_bytes: u64) -> (u32, u32, Vec<u8>, Option<String>) {
+fn assert_picture(path: &Path, max_bytes: u64) -> (u32, u32, Vec<u8>, Option<String>) {
     let (w, h, colour, depth, data, comment) = decode(path);
     assert_eq!((colour, depth), (png::ColorType::Rgb, png::BitDepth::Eight), "{}", path.display());
+    let raw = png::Decoder::new(BufReader::new(fs::File::open(path).unwrap())).read_info().unwrap();
+    assert_eq!(raw.info().color_type, png::ColorType::Indexed, "{}: a palette PNG", path.display());
     let bytes = fs::metadata(path).unwrap().len();
     assert!(bytes <= max_bytes, "{}: {bytes} bytes > {max_bytes}", path.display());
     (w, h, data, comment)
@@ -55,7 +59,7 @@ fn render_pictures_of_a_real_scene() {
     let options = OutputOptions { image_scale: ImageScale::default(), gate_sweep: Some(GateSweep::parse("175:190:4").unwrap()) };
     let files = write_outputs_with(tmp.path(), &scene, &result, &options).unwrap();
 
-    let (w, h, data, comment) = assert_rgb8(&files.image_png, 150_000);
+    let (w, h, data, comment) = assert_picture(&files.image_png, 150_000);
     assert!(w as usize >= 3 * result.width && h as usize >= 3 * result.height, "{w}×{h}: enlarged to be seen");
     let comment = comment.expect("image.png says its scale");
     assert!(comment.contains("98th percentile"), "{comment}");
@@ -79,9 +83,9 @@ fn render_pictures_of_a_real_scene() {
     let listed: Vec<&str> = s["files"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
     assert_eq!(listed, ["cube.npy", "image.png", "waveform.csv", "waveform.png", "contact_sheet.png", "cube.json", "summary.json"]);
 
-    assert_rgb8(&files.waveform_png, 150_000);
+    assert_picture(&files.waveform_png, 150_000);
     let sheet = files.contact_sheet_png.as_ref().expect("a sweep writes a contact sheet");
-    let (_, _, _, comment) = assert_rgb8(sheet, 150_000);
+    let (_, _, _, comment) = assert_picture(sheet, 150_000);
     assert!(comment.unwrap().starts_with("one scale for all 4 images"));
 
     // The same result draws the same bytes (shards and MPI ranks compare files).
@@ -118,7 +122,7 @@ fn gallery_drawing_api() {
     for (i, spec) in specs.iter().enumerate() {
         let path = tmp.path().join(format!("image{i}.png"));
         let scale = draw_image_png(&path, spec).unwrap();
-        let (pw, ph, _, comment) = assert_rgb8(&path, 60_000);
+        let (pw, ph, _, comment) = assert_picture(&path, 60_000);
         assert!(pw as usize > w && ph as usize > h);
         assert!(comment.unwrap().contains(scale.map.name()));
     }
@@ -126,7 +130,7 @@ fn gallery_drawing_api() {
     assert_eq!((range_scale.low, range_scale.high), (10.0, 14.0));
     let sheet = tmp.path().join("sheet.png");
     draw_sheet_png(&sheet, "four panels", &specs, 2, false).unwrap();
-    assert_rgb8(&sheet, 150_000);
+    assert_picture(&sheet, 150_000);
 
     let x: Vec<f64> = (0..50).map(f64::from).collect();
     let plot = LinePlot {
@@ -141,7 +145,7 @@ fn gallery_drawing_api() {
         markers: vec![(25.0, "predicted".into())],
     };
     draw_plot_png(&tmp.path().join("plot.png"), &plot).unwrap();
-    assert_rgb8(&tmp.path().join("plot.png"), 100_000);
+    assert_picture(&tmp.path().join("plot.png"), 100_000);
     draw_plot_svg(&tmp.path().join("plot.svg"), &LinePlot { log_y: false, ..plot }).unwrap();
     let svg = fs::read_to_string(tmp.path().join("plot.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.contains("predicted"));

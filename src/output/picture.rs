@@ -4,8 +4,9 @@
 //! images side by side. `image.png`, `contact_sheet.png` and the gallery
 //! (tools/gallery) all draw through here.
 //!
-//! Pictures are 8-bit RGB PNGs of a few hundred pixels (tens of kB): text is
-//! drawn by plotters from the embedded DejaVu Sans (no system font library).
+//! Pictures are 8-bit palette PNGs of a few hundred pixels (tens of kB):
+//! text is drawn by plotters from the embedded DejaVu Sans (no system font
+//! library).
 
 use super::tone::{Scale, Tone, ToneScale};
 use super::{write_bytes_atomic, OutputError};
@@ -346,15 +347,21 @@ pub fn draw_sheet_png(path: &Path, title: &str, cells: &[ImageSpec], columns: us
     Ok(scales)
 }
 
-/// Encodes an RGB raster as an 8-bit PNG with text chunks (key, text) and
-/// writes it atomically.
+/// Encodes an RGB raster as an 8-bit palette PNG with text chunks (key,
+/// text) and writes it atomically. A picture has few colours but thousands
+/// of rare blends (antialiased text, translucent bands over each other):
+/// the 256 most frequent colours make the palette and every other colour is
+/// drawn in its nearest one (RGB distance), which a reader does not see and
+/// which makes the file 2 to 3 times smaller than RGB.
 pub fn write_rgb_png(path: &Path, pic: &Rgb, text: &[(String, String)]) -> Result<(), OutputError> {
     let png_err = |source| OutputError::Png { path: path.to_path_buf(), source };
+    let (palette, indices) = to_palette(pic);
     let mut bytes = Vec::new();
     {
         let mut enc = ::png::Encoder::new(&mut bytes, pic.width as u32, pic.height as u32);
-        enc.set_color(::png::ColorType::Rgb);
+        enc.set_color(::png::ColorType::Indexed);
         enc.set_depth(::png::BitDepth::Eight);
+        enc.set_palette(palette);
         enc.set_compression(::png::Compression::High);
         enc.add_text_chunk("Software".into(), format!("undique {}", env!("CARGO_PKG_VERSION"))).map_err(png_err)?;
         for (key, value) in text {
@@ -362,10 +369,30 @@ pub fn write_rgb_png(path: &Path, pic: &Rgb, text: &[(String, String)]) -> Resul
             enc.add_itxt_chunk(key.clone(), value.clone()).map_err(png_err)?;
         }
         let mut writer = enc.write_header().map_err(png_err)?;
-        writer.write_image_data(&pic.data).map_err(png_err)?;
+        writer.write_image_data(&indices).map_err(png_err)?;
         writer.finish().map_err(png_err)?;
     }
     write_bytes_atomic(path, &bytes)
+}
+
+/// (palette as RGB triplets, one index a pixel); deterministic.
+fn to_palette(pic: &Rgb) -> (Vec<u8>, Vec<u8>) {
+    use std::collections::HashMap;
+    let mut counts: HashMap<[u8; 3], usize> = HashMap::new();
+    for p in pic.data.chunks_exact(3) {
+        *counts.entry([p[0], p[1], p[2]]).or_default() += 1;
+    }
+    let mut by_count: Vec<([u8; 3], usize)> = counts.into_iter().collect();
+    by_count.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+    let palette: Vec<[u8; 3]> = by_count.iter().take(256).map(|c| c.0).collect();
+    let mut index_of: HashMap<[u8; 3], u8> = palette.iter().enumerate().map(|(i, c)| (*c, i as u8)).collect();
+    for (colour, _) in by_count.iter().skip(256) {
+        let d2 = |p: &[u8; 3]| (0..3).map(|k| (p[k] as i32 - colour[k] as i32).pow(2)).sum::<i32>();
+        let nearest = (0..palette.len()).min_by_key(|&i| d2(&palette[i])).unwrap_or(0);
+        index_of.insert(*colour, nearest as u8);
+    }
+    let indices = pic.data.chunks_exact(3).map(|p| index_of[&[p[0], p[1], p[2]]]).collect();
+    (palette.concat(), indices)
 }
 
 #[cfg(test)]
@@ -393,5 +420,23 @@ mod tests {
             }
         }
         assert!(render_image(&ImageSpec::new(&[1.0; 3], 2, 2)).is_err());
+    }
+
+    #[test]
+    fn palette_keeps_frequent_colours_exactly() {
+        // 300 colours: the 256 most frequent are kept, the rare ones snap to a neighbour.
+        let mut data = Vec::new();
+        for i in 0..300u32 {
+            let n = if i < 256 { 10 } else { 1 };
+            for _ in 0..n {
+                data.extend_from_slice(&[(i % 256) as u8, (i / 256) as u8 * 100, 7]);
+            }
+        }
+        let pic = Rgb { width: data.len() / 3, height: 1, data };
+        let (palette, idx) = to_palette(&pic);
+        assert_eq!(palette.len(), 256 * 3);
+        for (p, &i) in pic.data.chunks_exact(3).zip(&idx).take(2560) {
+            assert_eq!(p, &palette[3 * i as usize..3 * i as usize + 3]);
+        }
     }
 }

@@ -1,6 +1,6 @@
 //! Line plots for people: several series with optional 1-sigma error bands,
 //! a linear or logarithmic y axis, labelled vertical markers. `waveform.png`
-//! and the gallery's plots are drawn here, to PNG (8-bit RGB) or SVG.
+//! and the gallery's plots are drawn here, to PNG (8-bit palette) or SVG.
 
 use super::picture::{register_fonts, write_rgb_png, Rgb};
 use super::{write_bytes_atomic, OutputError};
@@ -159,7 +159,7 @@ where
         }
     }
     let y_range = chart.y_range();
-    for (mx, label) in &plot.markers {
+    for (m, (mx, label)) in plot.markers.iter().enumerate() {
         if !mx.is_finite() {
             continue;
         }
@@ -167,7 +167,8 @@ where
         chart.draw_series(DashedLineSeries::new(vec![(*mx, y_range.start), (*mx, y_range.end)], 6, 4, grey.stroke_width(1)))?;
         // Labels at the foot of the line, clear of the legend at the top.
         let pos = chart.backend_coord(&(*mx, y_range.start));
-        root.draw_text(label, &("sans-serif", 11).into_font().color(&grey), (pos.0 + 3, pos.1 - 15))?;
+        // Staggered, so that two close markers (a gate's edges) both read.
+        root.draw_text(label, &("sans-serif", 11).into_font().color(&grey), (pos.0 + 3, pos.1 - 15 - 13 * (m as i32 % 2)))?;
     }
     if plot.series.iter().any(|s| !s.label.is_empty()) {
         chart

@@ -115,10 +115,13 @@ impl ColourMap {
         }
     }
 
-    /// Colour at position `t` ∈ [0, 1] along the map (clamped).
+    /// Colour at position `t` ∈ [0, 1] along the map (clamped), in
+    /// [`MAP_STEPS`] steps: a picture's palette (256 colours) then holds the
+    /// whole map with room for the text's greys.
     pub fn at(self, t: f64) -> [u8; 3] {
         let a = self.anchors();
-        let x = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 } * (a.len() - 1) as f64;
+        let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
+        let x = (t * MAP_STEPS as f64).round() / MAP_STEPS as f64 * (a.len() - 1) as f64;
         let i = (x.floor() as usize).min(a.len() - 2);
         let f = x - i as f64;
         let mut out = [0u8; 3];
@@ -128,6 +131,9 @@ impl ColourMap {
         out
     }
 }
+
+/// Steps of a colour map (129 colours; 0.5, a diverging map's centre, is one).
+pub const MAP_STEPS: usize = 128;
 
 /// Colour of a pixel without a value (NaN: no range, no estimate).
 pub const NO_VALUE_RGB: [u8; 3] = [150, 150, 150];
