@@ -212,7 +212,9 @@ fn draw_scale_bar(root: &Area, spec: &ImageSpec, (xi, yi, wi, hi): (i32, i32, i3
     }
     let (bx, by) = (xi + 8, yi + hi - 10);
     let text_w = label.chars().count() as i32 * 7;
-    root.draw(&Rectangle::new([(bx - 4, by - 20), (bx + len_px.max(text_w) + 4, by + 6)], RGBColor(0, 0, 0).mix(0.55).filled()))?;
+    // An opaque backdrop: a translucent one blends with every pixel under it
+    // into colours the palette does not hold.
+    root.draw(&Rectangle::new([(bx - 4, by - 20), (bx + len_px.max(text_w) + 4, by + 6)], RGBColor(45, 45, 45).filled()))?;
     root.draw(&Rectangle::new([(bx, by), (bx + len_px, by + 3)], WHITE.filled()))?;
     root.draw_text(&label, &("sans-serif", 11).into_font().color(&WHITE), (bx, by - 17))?;
     Ok(())
