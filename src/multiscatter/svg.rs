@@ -3,8 +3,8 @@
 //! field of view, with ±1σ error bars, on a log axis when the ratios span
 //! more than a decade. Analytic models (`RatioTable::models`) are drawn as
 //! dashed lines in the colour of their field of view, one dash pattern per
-//! model. SVG text needs no font files, so the default build stays free of
-//! system libraries.
+//! model. Text is measured with the embedded font of `output::picture`, so the
+//! default build stays free of system libraries.
 
 use super::RatioTable;
 use plotters::coord::ranged1d::ValueFormatter;
@@ -53,9 +53,11 @@ fn y_extent(table: &RatioTable, cells: &[usize]) -> (f64, f64) {
 
 /// The plot for `table`, titled `title`, as SVG text.
 pub fn ratio_plot_svg(table: &RatioTable, title: &str) -> String {
+    // plotters measures text with the embedded font even for SVG.
+    crate::output::picture::register_fonts();
     let mut svg = String::new();
     if let Err(e) = draw(&mut svg, table, title) {
-        // The SVG back end only fails on its own writer; say so in the file
+        // Drawing fails only on a font or the writer; say so in the file
         // rather than leaving it empty.
         svg = format!("<?xml version=\"1.0\"?>\n<svg xmlns=\"http://www.w3.org/2000/svg\"><!-- plot failed: {e} --></svg>\n");
     }
