@@ -56,8 +56,10 @@ const CROSSED: usize = 3;
 const RING_WIDTH_PX: f64 = 2.0;
 /// Azimuthal sectors of the crossed-channel profile plot.
 const SECTORS: usize = 24;
-/// Sub-samples per pixel side, for the annulus weights and the prediction.
+/// Sub-samples per pixel side, for the annulus weights ...
 const SUB: usize = 8;
+/// ... and for the predicted single-scattering image.
+const SUB_PREDICTED: usize = 16;
 
 /// Pixel geometry: image-plane position of every pixel, the analyzer rows,
 /// the rings and the annulus.
@@ -203,6 +205,11 @@ struct Fig7Sink<'a> {
     gate: Vec<f64>,
     single: Vec<Stokes>,
     all: Vec<Stokes>,
+    /// Per pixel and channel, the sum of squares of each history's
+    /// single-scattering energy, and this history's part so far.
+    single_sq: Vec<[f64; 4]>,
+    single_current: Vec<[f64; 4]>,
+    touched: Vec<usize>,
     current: Vec<f64>,
     sum: Vec<f64>,
     sum_sq: Vec<f64>,
@@ -227,6 +234,9 @@ impl<'a> Fig7Sink<'a> {
             gate,
             single: vec![[0.0; 4]; pixels],
             all: vec![[0.0; 4]; pixels],
+            single_sq: vec![[0.0; 4]; pixels],
+            single_current: vec![[0.0; 4]; pixels],
+            touched: Vec::new(),
             current: vec![0.0; k],
             sum: vec![0.0; k],
             sum_sq: vec![0.0; k],
@@ -235,9 +245,15 @@ impl<'a> Fig7Sink<'a> {
 
     /// Standard error of functional `k` over `photons` independent histories.
     fn stderr(&self, k: usize, photons: u64) -> f64 {
-        let n = photons as f64;
-        ((self.sum_sq[k] - self.sum[k] * self.sum[k] / n).max(0.0) * n / (n - 1.0)).sqrt()
+        tally_stderr(self.sum[k], self.sum_sq[k], photons)
     }
+}
+
+/// √(Σx² − (Σx)²/n) · √(n/(n−1)): the standard error of a sum over n
+/// independent histories.
+fn tally_stderr(sum: f64, sum_sq: f64, photons: u64) -> f64 {
+    let n = photons as f64;
+    ((sum_sq - sum * sum / n).max(0.0) * n / (n - 1.0)).sqrt()
 }
 
 impl OutputSink for Fig7Sink<'_> {
@@ -256,9 +272,14 @@ impl OutputSink for Fig7Sink<'_> {
             for (a, b) in self.single[p].iter_mut().zip(s) {
                 *a += b;
             }
-            if let Some(k) = l.ring[p] {
-                for c in 0..4 {
-                    self.current[self.idx.ring(k, c)] += l.channel(c, &s);
+            if self.single_current[p] == [0.0; 4] {
+                self.touched.push(p);
+            }
+            for c in 0..4 {
+                let v = l.channel(c, &s);
+                self.single_current[p][c] += v;
+                if let Some(k) = l.ring[p] {
+                    self.current[self.idx.ring(k, c)] += v;
                 }
             }
             self.current[self.idx.ss_total()] += s[0];
@@ -277,6 +298,12 @@ impl OutputSink for Fig7Sink<'_> {
     }
 
     fn end_history(&mut self) {
+        for p in self.touched.drain(..) {
+            for (q, c) in self.single_sq[p].iter_mut().zip(&mut self.single_current[p]) {
+                *q += *c * *c;
+                *c = 0.0;
+            }
+        }
         for ((c, s), q) in self.current.iter_mut().zip(&mut self.sum).zip(&mut self.sum_sq) {
             if *c != 0.0 {
                 *s += *c;
@@ -300,7 +327,7 @@ impl OutputSink for Fig7Sink<'_> {
 /// carried from the beam's frame into the scattering plane (azimuth φ) and
 /// out into the detector frame, R_c the channel's analyzer row, and the
 /// range integral done in closed form for the uniform cloud. Pixels are
-/// integrated on SUB × SUB sub-directions (dΩ = cos³α dA / s_i²).
+/// integrated on SUB_PREDICTED² sub-directions (dΩ = cos³α dA / s_i²).
 fn predicted_single(scene: &Scene, layout: &Layout) -> Result<Vec<[f64; 4]>, String> {
     let cloud = &scene.clouds[0];
     let ExtinctionProfile { shape: ProfileShape::Uniform, coeffs_per_m: [sigma, ..] } = cloud.profile else {
@@ -325,10 +352,10 @@ fn predicted_single(scene: &Scene, layout: &Layout) -> Result<Vec<[f64; 4]>, Str
         for col in 0..n {
             let (x, y) = Layout::centre_tan(n, px_tan, row, col);
             let mut acc = [0.0; 4];
-            for i in 0..SUB {
-                for j in 0..SUB {
-                    let tx = x + ((j as f64 + 0.5) / SUB as f64 - 0.5) * px_tan;
-                    let ty = y - ((i as f64 + 0.5) / SUB as f64 - 0.5) * px_tan;
+            for i in 0..SUB_PREDICTED {
+                for j in 0..SUB_PREDICTED {
+                    let tx = x + ((j as f64 + 0.5) / SUB_PREDICTED as f64 - 0.5) * px_tan;
+                    let ty = y - ((i as f64 + 0.5) / SUB_PREDICTED as f64 - 0.5) * px_tan;
                     let tan_a = tx.hypot(ty);
                     let r_max = if tan_a > 0.0 { (a / tan_a).min(z2) } else { z2 };
                     if r_max <= z1 {
@@ -337,7 +364,7 @@ fn predicted_single(scene: &Scene, layout: &Layout) -> Result<Vec<[f64; 4]>, Str
                     let cos_a = 1.0 / (1.0 + tan_a * tan_a).sqrt();
                     let k = 1.0 + 1.0 / cos_a;
                     let range_integral = cloud.single_scattering_albedo * -(-sigma * k * (r_max - z1)).exp_m1() / k;
-                    let d_omega = cos_a.powi(3) * (px_tan / SUB as f64).powi(2);
+                    let d_omega = cos_a.powi(3) * (px_tan / SUB_PREDICTED as f64).powi(2);
                     // The light travels back along d1 = −u, u the pixel direction.
                     let u = (cam.forward + cam.right * tx + cam.up * ty).normalize();
                     let s_det = scattered_stokes(phase.as_ref(), d0, m0, n0, s0, -u, cam.right, cam.up);
@@ -363,7 +390,15 @@ fn scattered_stokes(p: &dyn PhaseFunction, d0: DVec3, m0: DVec3, n0: DVec3, s0: 
     let in_plane = d1 - d0 * mu;
     let m_plane = if in_plane.length() > 1e-12 { in_plane.normalize() } else { m0 };
     let s1 = stokes::rotate_reference(s0, m_plane.dot(n0).atan2(m_plane.dot(m0)));
-    let s2 = p.matrix(mu).apply(s1);
+    // Written out from the elements rather than through `PhaseMatrix::apply`,
+    // so that the prediction shares only the tabulated elements with the engine.
+    let f = p.matrix(mu);
+    let s2 = [
+        f.f11 * s1[0] + f.f12 * s1[1],
+        f.f12 * s1[0] + f.f22 * s1[1],
+        f.f33 * s1[2] + f.f34 * s1[3],
+        -f.f34 * s1[2] + f.f44 * s1[3],
+    ];
     let sin_t = (1.0 - mu * mu).max(0.0).sqrt();
     let m2 = stokes::perpendicular_part(m_plane * mu - d0 * sin_t, d1);
     let a = stokes::perpendicular_part(right, d1);
@@ -399,6 +434,43 @@ fn check_gate_covers(scene: &Scene, ss_tan: f64) -> Result<(), String> {
         return Err(format!("the gate must hold the single-scattering returns, {:.2} to {:.2} ns", first_s * 1e9, last_s * 1e9));
     }
     Ok(())
+}
+
+/// Shell width (pixels) and sectors of the polar cells the anisotropy
+/// picture averages over: per pixel the halo is too noisy to show a 13 %
+/// modulation.
+const CELL_SHELL_PX: f64 = 3.0;
+const CELL_SECTORS: usize = 24;
+
+/// The image averaged over polar cells about the beam (CELL_SHELL_PX wide,
+/// 360°/CELL_SECTORS), each cell relative to the mean of its shell, minus 1:
+/// what is left of the image after its radial profile, here the four-fold
+/// pattern. Cell boundaries go by pixel centres.
+fn relative_to_shell_mean(values: &[f64], n: usize) -> Vec<f64> {
+    let cell = |p: usize| {
+        let (x, y) = Layout::centre_tan(n, 1.0, p / n, p % n);
+        let shell = (x.hypot(y) / CELL_SHELL_PX) as usize;
+        let sector = (y.atan2(x).rem_euclid(2.0 * PI) / (2.0 * PI) * CELL_SECTORS as f64) as usize;
+        (shell, sector.min(CELL_SECTORS - 1))
+    };
+    let shells = n; // radii stay below n/√2 pixels
+    let mut cells = vec![(0.0, 0usize); shells * CELL_SECTORS];
+    let mut shell_sum = vec![(0.0, 0usize); shells];
+    for (p, v) in values.iter().enumerate() {
+        let (sh, se) = cell(p);
+        cells[sh * CELL_SECTORS + se].0 += v;
+        cells[sh * CELL_SECTORS + se].1 += 1;
+        shell_sum[sh].0 += v;
+        shell_sum[sh].1 += 1;
+    }
+    (0..values.len())
+        .map(|p| {
+            let (sh, se) = cell(p);
+            let (c, s) = (cells[sh * CELL_SECTORS + se], shell_sum[sh]);
+            let shell_mean = s.0 / s.1 as f64;
+            if shell_mean > 0.0 && c.1 > 0 { c.0 / c.1 as f64 / shell_mean - 1.0 } else { 0.0 }
+        })
+        .collect()
 }
 
 fn image(name: &str, caption: String, layout: &Layout, values: Vec<f64>, fov_mrad: f64) -> ImagePanel {
@@ -469,6 +541,34 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         format!("max |z| = {:.2} ({worst_at}), χ²/dof = {:.2}", worst_z.abs(), chi2 / dof.max(1) as f64),
         worst_z.abs() < 4.0,
     ));
+    // Pixel by pixel: χ² over every pixel and channel of the disk. With
+    // about 3 000 terms, max |z| < 5 fails by chance once in about 600 runs
+    // and χ² stays within 4σ (4√(2 dof)) of dof.
+    let (mut worst_z, mut chi2, mut dof) = (0.0f64, 0.0, 0usize);
+    for (p, pred) in predicted.iter().enumerate() {
+        if layout.ring[p].is_none() || pred[0] <= 0.0 {
+            continue;
+        }
+        let measured = sink.single[p];
+        for (c, (&expected, &sum_sq)) in pred.iter().zip(&sink.single_sq[p]).enumerate() {
+            let m = layout.channel(c, &measured);
+            let e = tally_stderr(m, sum_sq, photons);
+            if e <= 0.0 {
+                continue;
+            }
+            let z = (m - expected) / e;
+            chi2 += z * z;
+            dof += 1;
+            worst_z = worst_z.max(z.abs());
+        }
+    }
+    let chi2_sigma = (chi2 - dof as f64) / (2.0 * dof as f64).sqrt();
+    checks.push(check(
+        "single scattering: each channel pixel by pixel vs the lidar equation",
+        format!("χ² within 4σ of its {dof} degrees of freedom, every |z| < 5"),
+        format!("χ²/dof = {:.3} ({chi2_sigma:+.1}σ), max |z| = {worst_z:.2}", chi2 / dof.max(1) as f64),
+        chi2_sigma.abs() < 4.0 && worst_z < 5.0 && dof > 0,
+    ));
     let ss_pred: f64 = predicted.iter().map(|s| s[0]).sum();
     let (ss_m, ss_e) = (sink.sum[idx.ss_total()], sink.stderr(idx.ss_total(), photons));
     let z = (ss_m - ss_pred) / ss_e;
@@ -538,6 +638,7 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         ));
     }
     let higher: Vec<f64> = sink.all.iter().zip(&sink.single).map(|(a, s)| layout.channel(CROSSED, a) - layout.channel(CROSSED, s)).collect();
+    let anisotropy = relative_to_shell_mean(&higher, layout.n);
     images.push(image(
         "fig7_multiple_only_crossed",
         format!("orders 2 and up alone, crossed channel, {photons} photons"),
@@ -545,6 +646,20 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         higher,
         fov_mrad,
     ));
+    images.push(ImagePanel {
+        tone: Tone::Signed,
+        unit: "".into(),
+        ..image(
+            "fig7_multiple_crossed_anisotropy",
+            format!(
+                "orders 2 and up, crossed channel in polar cells (15 mrad × {}°) relative to its mean at the same angle off the beam, minus 1, {photons} photons",
+                360 / CELL_SECTORS
+            ),
+            &layout,
+            anisotropy,
+            fov_mrad,
+        )
+    });
     for (c, (name, _)) in CHANNELS.iter().enumerate() {
         images.push(image(
             &format!("fig7_predicted_single_{name}"),
