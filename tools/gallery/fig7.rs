@@ -6,7 +6,8 @@
 //! output sink) and everything it sees with multiple scattering.
 //!
 //! Checks: the single-scattering images against the lidar equation with the
-//! cloud's Mie phase matrix, ring by ring and channel by channel; the
+//! cloud's Mie phase matrix, ring by ring and pixel by pixel in every
+//! channel, and their total against the lidar equation; the
 //! crossed channel at exact backscatter; the four-fold symmetry of the
 //! multiply scattered crossed image from its azimuthal Fourier components.
 //! Every error bar is the per-history standard error of the estimate
@@ -585,7 +586,7 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
     checks.push(check(
         "single scattering: crossed channel at exact backscatter (the centre pixel), F33(180°) = −F11(180°)",
         format!("crossed/total = {:.2e} (pixel-averaged prediction; |z| < 4)", predicted[cp][CROSSED] / predicted[cp][0]),
-        format!("{:.2e} ± {:.1e} (z = {z:.2})", cx_m / ct_m, cx_e / ct_m),
+        format!("{:.2e} ± {:.1e} (z = {z:.2} on the crossed energy itself)", cx_m / ct_m, cx_e / ct_m),
         z.abs() < 4.0 && cx_m / ct_m < 0.01,
     ));
 
@@ -719,10 +720,12 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         "A pencil beam linearly polarized along x backscattered by a water aerosol, seen by a coaxial camera focused at \
          infinity through polarizers at 0° (principal), 45° and 90° (crossed) to the beam's polarization. Singly \
          scattered light only reaches the camera within a / z₁ = {:.0} mrad of the beam; at exact backscatter it keeps \
-         the beam's polarization (the crossed image is dark at the centre) and off axis its crossed part grows as \
-         (F11 + F33) sin² 2φ, four lobes at 45° to the polarization. Multiple scattering fills the whole field with a halo \
-         whose crossed part shows the same four-leaf pattern.",
-        ss_tan.atan() * 1e3
+         the beam's polarization (F33 = −F11 at 180°: the crossed image is dark at the centre) and off axis its crossed \
+         part grows as ½(F11 + F33) sin² 2φ, four lobes at 45° to the polarization. Multiple scattering fills the whole \
+         field with a halo whose crossed part shows the same four-leaf pattern, weaker: its cos 4φ term is {:.0} % of its \
+         mean in the {annulus}, which the polar-cell anisotropy picture brings out.",
+        ss_tan.atan() * 1e3,
+        -200.0 * f(3).0 / a0
     );
     Ok(FigureReport {
         id: "fig7",
