@@ -24,11 +24,6 @@ const DEFOCUSED_PATH: &str = "scenes/paper/fig6_defocused.toml";
 pub const J1_ZERO: f64 = 3.831_705_970_207_512;
 pub const J2_ZERO: f64 = 5.135_622_301_840_683;
 
-/// Seeds of the batches: batch k of both scenes uses `SEED + k`. The two
-/// scenes then image the same photons through two lenses (common random
-/// numbers), so much of the noise of their ratio cancels; the jackknife
-/// leaves a batch out of both at once, which keeps its error honest.
-const SEED: u64 = 6_000;
 
 /// How much to simulate.
 #[derive(Clone, Debug)]
@@ -42,16 +37,21 @@ pub struct Size {
     pub mode_photons: u64,
     /// Worker threads; `None` uses all cores (the result does not depend on it).
     pub threads: Option<usize>,
+    /// Batch k of both scenes uses seed `seed + k`. The two scenes then image
+    /// the same photons through two lenses (common random numbers), so much
+    /// of the noise of their ratio cancels; the jackknife leaves a batch out
+    /// of both at once, which keeps its error honest.
+    pub seed: u64,
 }
 
-/// Small runs for `cargo test`: 2 × 20 M photons, about 20 s on one core.
+/// Small runs for `cargo test`: 2 × 32 M photons, about 25 s on one core.
 pub fn test() -> Size {
-    Size { photons_per_batch: 2_500_000, batches: 8, mode_photons: 300_000, threads: None }
+    Size { photons_per_batch: 2_000_000, batches: 16, mode_photons: 300_000, threads: None, seed: 6_000 }
 }
 
 /// The gallery's run: 2 × 240 M photons, about 2 minutes on 2 cores.
 pub fn gallery() -> Size {
-    Size { photons_per_batch: 15_000_000, batches: 16, mode_photons: 1_000_000, threads: None }
+    Size { photons_per_batch: 15_000_000, batches: 16, mode_photons: 1_000_000, threads: None, seed: 6_000 }
 }
 
 /// J_n(x) from Bessel's integral J_n(x) = (1/2π) ∫₀^{2π} cos(nτ − x sin τ) dτ
@@ -293,14 +293,17 @@ struct Measured {
 /// enough to average the noise of 7 and 13 rings at the radii here.
 const ZERO_WINDOW: f64 = 0.06;
 const MIN_WINDOW: f64 = 0.15;
+/// Fits per feature: the first about the rough place, the others about the
+/// previous fit's result.
+const FIT_PASSES: usize = 3;
 
 /// Finds, from the outside in, where the ratio first turns negative and
 /// where it is most negative before turning positive again; both rough
-/// places (running mean over 5 rings) are then refined by a local fit.
+/// places (running mean over 7 rings) are then refined by a local fit.
 /// Uses nothing of the prediction.
 fn measure(radius_px: &[f64], ratio: &[f64], lo: usize, hi: usize) -> Result<Measured, String> {
     let smooth = |k: usize| {
-        let (a, b) = (k.saturating_sub(2).max(lo), (k + 3).min(hi));
+        let (a, b) = (k.saturating_sub(3).max(lo), (k + 4).min(hi));
         ratio[a..b].iter().sum::<f64>() / (b - a) as f64
     };
     let mut k = hi - 1;
@@ -322,18 +325,37 @@ fn measure(radius_px: &[f64], ratio: &[f64], lo: usize, hi: usize) -> Result<Mea
     let window = |r0: f64, w: f64| -> (Vec<f64>, Vec<f64>) {
         (lo..hi).filter(|&i| (radius_px[i] - r0).abs() <= w * r0).map(|i| (radius_px[i], ratio[i])).unzip()
     };
-    let (rz, yz) = window(zero_rough, ZERO_WINDOW);
-    let line = poly_fit(&rz, &yz, zero_rough, 1).ok_or("zero-crossing fit failed")?;
-    if line[1] <= 0.0 {
-        return Err(format!("the contrast does not rise through zero near r = {zero_rough:.1} px"));
+    // Each fit is centred again on what the previous one found, so that the
+    // window sits symmetric about the feature rather than about a noisy
+    // first guess (the curve is not symmetric about its minimum, so an
+    // off-centre window would pull the vertex).
+    let mut zero = zero_rough;
+    for _ in 0..FIT_PASSES {
+        let (rz, yz) = window(zero, ZERO_WINDOW);
+        let line = poly_fit(&rz, &yz, zero, 1).ok_or("zero-crossing fit failed")?;
+        if line[1] <= 0.0 {
+            return Err(format!("the contrast does not rise through zero near r = {zero:.1} px"));
+        }
+        let t = -line[0] / line[1];
+        if t.abs() > ZERO_WINDOW * zero {
+            return Err(format!("no clear zero of the contrast near r = {zero:.1} px (the fit's zero lies {t:+.1} px away, outside its window)"));
+        }
+        zero += t;
     }
-    let (rm, ym) = window(min_rough, MIN_WINDOW);
-    let par = poly_fit(&rm, &ym, min_rough, 2).ok_or("inversion fit failed")?;
-    if par[2] <= 0.0 {
-        return Err(format!("no minimum of the contrast near r = {min_rough:.1} px (parabola opens downward)"));
+    let (mut vertex, mut depth) = (min_rough, f64::NAN);
+    for _ in 0..FIT_PASSES {
+        let (rm, ym) = window(vertex, MIN_WINDOW);
+        let par = poly_fit(&rm, &ym, vertex, 2).ok_or("inversion fit failed")?;
+        if par[2] <= 0.0 {
+            return Err(format!("no minimum of the contrast near r = {vertex:.1} px (parabola opens downward)"));
+        }
+        let t = -par[1] / (2.0 * par[2]);
+        if t.abs() > MIN_WINDOW * vertex {
+            return Err(format!("no clear minimum of the contrast near r = {vertex:.1} px (the fit's vertex lies {t:+.1} px away, outside its window)"));
+        }
+        (vertex, depth) = (vertex + t, par[0] + par[1] * t + par[2] * t * t);
     }
-    let t = -par[1] / (2.0 * par[2]);
-    Ok(Measured { first_zero_px: zero_rough - line[0] / line[1], inversion_px: min_rough + t, depth: par[0] + par[1] * t + par[2] * t * t })
+    Ok(Measured { first_zero_px: zero, inversion_px: vertex, depth })
 }
 
 fn parse(text: &str, path: &str) -> Result<Scene, String> {
@@ -381,7 +403,7 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
     let mut rings_f = Vec::new();
     let mut rings_d = Vec::new();
     for b in 0..size.batches {
-        let seed = SEED + b as u64;
+        let seed = size.seed + b as u64;
         let f = image_of(&focused, size.photons_per_batch, seed, size.threads)?;
         let d = image_of(&defocused, size.photons_per_batch, seed, size.threads)?;
         rings_f.push(Rings::new(&f, n, setup.spokes, rings_total));
@@ -562,7 +584,7 @@ fn scaled(r: &Rings, w: f64) -> Rings {
 /// capture (local_estimate.rs, `on_flight`), drawing the same random
 /// numbers: the cubes must be equal bit for bit.
 fn modes_check(scene: &Scene, size: &Size) -> Result<Check, String> {
-    let opts = RenderOptions { photons: size.mode_photons, seed: SEED + 999, threads: size.threads };
+    let opts = RenderOptions { photons: size.mode_photons, seed: size.seed + 999, threads: size.threads };
     let direct = render(scene, &opts, None).map_err(|e| e.to_string())?;
     let mut differing = Vec::new();
     for sampling in [ApertureSampling::Auto, ApertureSampling::Slices, ApertureSampling::UniformArea] {
