@@ -101,8 +101,14 @@ fn star_of(scene: &Scene) -> Result<(f64, f64, u32), String> {
     };
     match &source.emitter {
         Emitter::Pattern { center, size_m, pattern: PatternKind::Radial { spokes }, .. } => {
-            let distance_m = (*center - scene.camera.position).dot(scene.camera.forward);
-            Ok((distance_m, 0.5 * size_m, *spokes as u32))
+            let rel = *center - scene.camera.position;
+            let distance_m = rel.dot(scene.camera.forward);
+            // The rings are drawn about the image centre.
+            let off_axis_m = (rel - scene.camera.forward * distance_m).length();
+            if off_axis_m > 1e-3 * size_m {
+                return Err(format!("scene {}: the star must be centred on the optical axis ({off_axis_m:.3e} m off)", scene.name));
+            }
+            Ok((distance_m, 0.5 * size_m, *spokes))
         }
         _ => Err(format!("scene {}: the source must be a radial pattern", scene.name)),
     }
@@ -266,11 +272,12 @@ fn poly_fit(r: &[f64], y: &[f64], r0: f64, deg: usize) -> Option<Vec<f64>> {
         if m[c][c].abs() < 1e-300 {
             return None;
         }
-        for i in 0..n {
+        let pivot = m[c].clone();
+        for (i, row) in m.iter_mut().enumerate() {
             if i != c {
-                let f = m[i][c] / m[c][c];
-                for j in c..=n {
-                    m[i][j] -= f * m[c][j];
+                let f = row[c] / pivot[c];
+                for (x, p) in row.iter_mut().zip(&pivot).skip(c) {
+                    *x -= f * p;
                 }
             }
         }
