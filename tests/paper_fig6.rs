@@ -25,16 +25,20 @@ fn bessel_zeros_are_where_the_prediction_puts_them() {
     assert!((fig6::disk_mtf(fig6::J2_ZERO) + 0.132_279).abs() < 1e-5);
 }
 
-/// Each radius check allows 3 jackknife sigma (8 batches) plus half a pixel
-/// plus the local fit's bias on the ideal curve; the depth check 3 sigma
-/// plus its fit bias; in focus, every ring beyond the Nyquist radius must
-/// keep a positive N-th component (its smallest value is about 0.8 against
-/// a noise of a few hundredths); the modes must agree bit for bit.
+/// Each radius check allows 3 jackknife sigma (16 batches) plus half a
+/// pixel plus the local fit's bias on the ideal curve; the depth check 3
+/// sigma plus its fit bias; in focus, every ring beyond the Nyquist radius
+/// must keep a positive N-th component (its smallest value is about 0.8
+/// against a noise of a few hundredths); the defocused centroid must stay
+/// within 4 sigma + 0.02 px of the in-focus one; the modes must agree bit
+/// for bit. Over six seeds at this size the first zero came out at
+/// 53.34 ± 0.40 px (prediction 53.44) and the inversion at 40.51 ± 0.85 px
+/// (prediction 39.87, + 0.26 fit bias, + 0.13 from the exact disk average).
 #[test]
 fn defocus_inverts_the_star_where_geometric_optics_says() {
     let report = fig6::run(&fig6::test()).unwrap_or_else(|e| panic!("fig6: {e}"));
     print(&report);
-    assert_eq!(report.checks.len(), 5);
+    assert_eq!(report.checks.len(), 6);
     for c in &report.checks {
         assert!(c.holds, "{}: expected {}, measured {}", c.what, c.expected, c.measured);
     }

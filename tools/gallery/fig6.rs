@@ -409,12 +409,14 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
     let mut sum_d = vec![0.0; n * n];
     let mut rings_f = Vec::new();
     let mut rings_d = Vec::new();
+    let mut moments = Vec::new();
     for b in 0..size.batches {
         let seed = size.seed + b as u64;
         let f = image_of(&focused, size.photons_per_batch, seed, size.threads)?;
         let d = image_of(&defocused, size.photons_per_batch, seed, size.threads)?;
         rings_f.push(Rings::new(&f, n, setup.spokes, rings_total));
         rings_d.push(Rings::new(&d, n, setup.spokes, rings_total));
+        moments.push((Moments::of(&f, n), Moments::of(&d, n)));
         sum_f.iter_mut().zip(&f).for_each(|(s, v)| *s += v / size.batches as f64);
         sum_d.iter_mut().zip(&d).for_each(|(s, v)| *s += v / size.batches as f64);
     }
@@ -491,6 +493,7 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         measured: format!("smallest {worst:.3} ± {worst_err:.3} at {:.1} mm (ideal square wave 4/π = 1.273)", radius_px[worst_k] * px * 1e3),
         holds: worst > 0.0,
     });
+    checks.push(centroid_check(&moments));
     checks.push(modes_check(&defocused, size)?);
 
     // The plot: measured transfer with jackknife errors, the prediction, and
@@ -575,6 +578,65 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         checks,
         notes,
     })
+}
+
+/// Zeroth and first moments of an image about its centre, in pixels.
+#[derive(Clone, Copy, Default)]
+struct Moments {
+    sum: f64,
+    x: f64,
+    y: f64,
+}
+
+impl Moments {
+    fn of(image: &[f64], pixels: usize) -> Self {
+        let half = 0.5 * pixels as f64;
+        let mut m = Moments::default();
+        for (i, &v) in image.iter().enumerate() {
+            let (row, col) = (i / pixels, i % pixels);
+            m.sum += v;
+            m.x += v * (col as f64 + 0.5 - half);
+            m.y += v * (half - row as f64 - 0.5);
+        }
+        m
+    }
+
+    fn add(self, o: Moments, sign: f64) -> Moments {
+        Moments { sum: self.sum + sign * o.sum, x: self.x + sign * o.x, y: self.y + sign * o.y }
+    }
+
+    fn centroid(&self) -> (f64, f64) {
+        (self.x / self.sum, self.y / self.sum)
+    }
+}
+
+/// The ring average of the N-th component sees only the even part of the
+/// blur (its odd part turns the spokes' phase one way on one side of the
+/// star and the other way on the other): a blur from half of the aperture
+/// inverts the spokes at the same radii. What the odd part does is move
+/// the image: a blur disk centred on the geometric image, as photons spread
+/// evenly over a round aperture give, keeps the star's centroid where the
+/// in-focus image has it. Tolerance: 4 jackknife sigma per axis, plus
+/// 0.02 px for what binning into pixels may leave (a half aperture moves
+/// the centroid by 4·(b/2)/(3π) = 2.7 px here).
+const CENTROID_FLOOR_PX: f64 = 0.02;
+
+fn centroid_check(batches: &[(Moments, Moments)]) -> Check {
+    let total = batches.iter().fold((Moments::default(), Moments::default()), |(f, d), (bf, bd)| (f.add(*bf, 1.0), d.add(*bd, 1.0)));
+    let shift = |f: &Moments, d: &Moments| {
+        let ((fx, fy), (dx, dy)) = (f.centroid(), d.centroid());
+        (dx - fx, dy - fy)
+    };
+    let (sx, sy) = shift(&total.0, &total.1);
+    let loo: Vec<(f64, f64)> = batches.iter().map(|(bf, bd)| shift(&total.0.add(*bf, -1.0), &total.1.add(*bd, -1.0))).collect();
+    let ex = jackknife(&loo.iter().map(|v| v.0).collect::<Vec<_>>());
+    let ey = jackknife(&loo.iter().map(|v| v.1).collect::<Vec<_>>());
+    Check {
+        what: "defocused star's centroid relative to the in-focus one (blur centred on the geometric image)".into(),
+        expected: format!("(0, 0) px within 4σ + 0.02 px = (±{:.3}, ±{:.3}) px", 4.0 * ex + CENTROID_FLOOR_PX, 4.0 * ey + CENTROID_FLOOR_PX),
+        measured: format!("({sx:+.3} ± {ex:.3}, {sy:+.3} ± {ey:.3}) px"),
+        holds: sx.abs() <= 4.0 * ex + CENTROID_FLOOR_PX && sy.abs() <= 4.0 * ey + CENTROID_FLOOR_PX,
+    }
 }
 
 fn scaled(r: &Rings, w: f64) -> Rings {
