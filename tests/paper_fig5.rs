@@ -22,11 +22,14 @@ fn print(report: &figure::FigureReport) {
 /// photoelectron or a Monte Carlo spike can be wrong), and each step in OD
 /// may raise the fraction by at most 3 binomial standard errors of the
 /// difference, σ = √(p(1 − p)/n) per fraction with p = (k + ½)/(n + 1).
+/// Beside them, the unscattered (order-0) return at OD 1, 3 and 5 must match
+/// the OD 0 image × exp(−2·OD/cos θ) within 4 standard errors of the two
+/// tallies (their per-history errors, upper bounds under stratified emission).
 #[test]
 fn information_content_falls_with_optical_depth() {
     let report = fig5::run(&fig5::Size::test()).expect("fig5 runs");
     print(&report);
-    assert_eq!(report.checks.len(), 1 + fig5::OPTICAL_DEPTHS.len() - 1);
+    assert_eq!(report.checks.len(), 1 + 2 * (fig5::OPTICAL_DEPTHS.len() - 1));
     for c in &report.checks {
         assert!(c.holds, "{}: expected {}, measured {}", c.what, c.expected, c.measured);
     }

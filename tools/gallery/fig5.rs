@@ -8,6 +8,9 @@
 //! The scene and every number of its geometry are in
 //! `scenes/paper/fig5.toml`; this module only changes the cloud's optical
 //! depth and the pixel count, renders, and analyses.
+// Included by both the test (which never calls `Size::gallery` outside its
+// ignored test) and the gallery program (which never calls `Size::test`).
+#![allow(dead_code)]
 
 use crate::figure::{process_cpu_s, Check, FigureReport, ImagePanel, PlotPanel, Series, Tone};
 use glam::DVec3;
@@ -45,6 +48,8 @@ const FOOTPRINT_RAYS: usize = 4;
 const MONOTONE_SIGMAS: f64 = 3.0;
 /// The acceptance level of the fraction at OD 0.
 const OD0_MIN_FRACTION: f64 = 0.99;
+/// Tolerance of the ballistic-return check, in standard errors.
+const BALLISTIC_SIGMAS: f64 = 4.0;
 
 /// Photon count and image size of a run.
 #[derive(Clone, Debug)]
@@ -62,7 +67,7 @@ impl Size {
 
     /// The gallery's run: the scene's 128 × 128 pixels.
     pub fn gallery() -> Size {
-        Size { pixels: 128, photons: 1_500_000 }
+        Size { pixels: 128, photons: 4_000_000 }
     }
 }
 
@@ -79,6 +84,12 @@ pub struct OdResult {
     pub neutral_density_od: f64,
     /// Photoelectrons in the target gate, median over the tier pixels.
     pub median_tier_pe: f64,
+    /// Unscattered energy received (the engine's order-0 tally), J, with its
+    /// standard error, and what Beer–Lambert both ways predicts from OD 0.
+    pub ballistic_j: f64,
+    pub ballistic_stderr_j: f64,
+    pub ballistic_expected_j: f64,
+    pub ballistic_expected_stderr_j: f64,
 }
 
 impl OdResult {
@@ -106,6 +117,8 @@ struct Truth {
     counted: Vec<bool>,
     /// True where the centre ray meets a target (not the background).
     on_target: Vec<bool>,
+    /// Cosine of the chief ray's angle to the range axis.
+    cos_theta: Vec<f64>,
     /// Range step Δ: the smallest gap between the z levels of the surfaces.
     step_m: f64,
     nearest_m: f64,
@@ -171,6 +184,7 @@ fn truth(scene: &Scene) -> Result<Truth, String> {
         range_m: vec![f64::NAN; n * n],
         counted: vec![false; n * n],
         on_target: vec![false; n * n],
+        cos_theta: vec![1.0; n * n],
         step_m: f64::INFINITY,
         nearest_m: f64::INFINITY,
         farthest_m: 0.0,
@@ -178,7 +192,9 @@ fn truth(scene: &Scene) -> Result<Truth, String> {
     for row in 0..n {
         for col in 0..n {
             let p = row * n + col;
-            let (dist, centre) = first_hit(scene, cam.position, ray(col as f64 + 0.5, row as f64 + 0.5))?;
+            let chief = ray(col as f64 + 0.5, row as f64 + 0.5);
+            t.cos_theta[p] = chief.dot(DVec3::Z);
+            let (dist, centre) = first_hit(scene, cam.position, chief)?;
             t.range_m[p] = dist;
             t.on_target[p] = centre != Surface::Background;
             // A pixel counts when its whole footprint (a grid of sub-rays,
@@ -246,7 +262,7 @@ fn sweep_range(frames: &[Vec<f64>], delays_s: &[f64], width_s: f64, one_pe_count
                 sw += w;
                 st += w * (delays_s[i] + 0.5 * width_s);
             }
-            if sw < one_pe_counts || !(sw > 0.0) {
+            if sw.is_nan() || sw <= 0.0 || sw < one_pe_counts {
                 return f64::NAN;
             }
             0.5 * v_m_per_s * (st / sw - pulse_s)
@@ -307,11 +323,29 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         tone: range_tone.clone(),
         fov_mrad,
     }];
-    let mut results = Vec::new();
+    let mut results: Vec<OdResult> = Vec::new();
+    // Time-integrated energy per pixel without the cloud: all of it unscattered.
+    let mut od0_energy_j: Vec<f64> = Vec::new();
     for (i, &od) in OPTICAL_DEPTHS.iter().enumerate() {
         let scene = scene_at(&base, od, n)?;
         let opts = RenderOptions { photons: size.photons, seed: RENDER_SEED + i as u64, threads: None };
         let result = render_with(&scene, &opts, Mode::SemiAnalytic(ApertureSampling::Auto), &mut [], None).map_err(|e| e.to_string())?;
+        let ballistic = result.received_by_order[0][0];
+        let (ballistic_j, ballistic_stderr_j) = (ballistic.sum, ballistic.stderr(result.photons));
+        if od == 0.0 {
+            od0_energy_j = result.integrated_stokes().chunks_exact(4).map(|s| s[0]).collect();
+        }
+        // Beer–Lambert on the way out and back, along each pixel's chief ray
+        // (coaxial flash: both legs at the same slant, τ = OD / cos θ), on the
+        // energy each pixel received without the cloud. Its error: that of
+        // the OD 0 tally, scaled.
+        let (expected_j, od0_sum_j) = od0_energy_j
+            .iter()
+            .zip(&truth.cos_theta)
+            .fold((0.0, 0.0), |(e, s), (&j, &c)| (e + j * (-2.0 * od / c).exp(), s + j));
+        let od0_rel_err = results.first().map_or(0.0, |r| r.ballistic_stderr_j / r.ballistic_j);
+        let ballistic_expected_j = if od0_sum_j > 0.0 { expected_j } else { f64::NAN };
+        let ballistic_expected_stderr_j = ballistic_expected_j * od0_rel_err;
         // The default detector: a gated intensified camera with shot noise,
         // gain noise, dark current and read noise (src/sensor/detector.rs).
         let detector = DetectorConfig { seed: DETECTOR_SEED, ..DetectorConfig::default() };
@@ -329,15 +363,12 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
             gates.iter().enumerate().map(|(k, g)| float_frame(&mut sensor, g, 1 + k as u64)).collect::<Result<_, _>>()?;
         let range_m = sweep_range(&frames, &delays_s, width_s, one_pe_counts, v, pulse_s);
         let (mut counted, mut right, mut valid) = (0, 0, 0);
-        for p in 0..n * n {
-            if !truth.counted[p] {
-                continue;
-            }
+        for ((&r, &true_m), _) in range_m.iter().zip(&truth.range_m).zip(&truth.counted).filter(|(_, &c)| c) {
             counted += 1;
-            if range_m[p].is_finite() {
+            if r.is_finite() {
                 valid += 1;
                 // |error| ≤ Δ, NaN (no valid range) counts as wrong.
-                if (range_m[p] - truth.range_m[p]).abs() <= truth.step_m {
+                if (r - true_m).abs() <= truth.step_m {
                     right += 1;
                 }
             }
@@ -350,6 +381,10 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
             gain: choice.gain,
             neutral_density_od: choice.neutral_density_od,
             median_tier_pe,
+            ballistic_j,
+            ballistic_stderr_j,
+            ballistic_expected_j,
+            ballistic_expected_stderr_j,
         };
         let tag = format!("od{od}");
         images.push(ImagePanel {
@@ -442,6 +477,20 @@ fn report(
             holds: b.fraction() <= a.fraction() + margin,
         });
     }
+    for r in &results[1..] {
+        let sigma = (r.ballistic_stderr_j.powi(2) + r.ballistic_expected_stderr_j.powi(2)).sqrt();
+        checks.push(Check {
+            what: format!("unscattered return at OD {}: Beer–Lambert out and back", r.optical_depth),
+            expected: format!(
+                "{:.4e} J = OD 0 image × exp(−2·OD/cos θ) (ratio {:.4e}), within {BALLISTIC_SIGMAS}σ = {:.2e} J",
+                r.ballistic_expected_j,
+                r.ballistic_expected_j / results[0].ballistic_j,
+                BALLISTIC_SIGMAS * sigma
+            ),
+            measured: format!("{:.4e} ± {:.2e} J ({:+.2}σ)", r.ballistic_j, r.ballistic_stderr_j, (r.ballistic_j - r.ballistic_expected_j) / sigma),
+            holds: (r.ballistic_j - r.ballistic_expected_j).abs() <= BALLISTIC_SIGMAS * sigma,
+        });
+    }
     let measured: Vec<String> = results.iter().map(|r| format!("OD {}: {:.1} ± {:.1} %", r.optical_depth, 100.0 * r.fraction(), 100.0 * r.fraction_stderr())).collect();
     let notes = format!(
         "A wedding cake of four 0.35 m wide tiers stepped by Δ = {step} m in range (tops 28.0 to 29.5 m) on a \
@@ -455,7 +504,9 @@ fn report(
          seed); per pixel the brightest gate, refined by the centroid of it and its neighbours. A pixel \
          is right when |range − true range| ≤ Δ, the truth from the chief ray through the pixel centre; \
          pixels whose footprint straddles a tier edge are not counted, pixels with no valid range count \
-         as wrong. {}.",
+         as wrong. {}. The unscattered part of the return follows Beer–Lambert out and back, \
+         exp(−2·OD/cos θ), to within its Monte Carlo error; the rest is light the droplets scatter \
+         forward, which still carries range but blurs it across tiers.",
         measured.join(", "),
         step = truth.step_m,
         gw = width_s * 1e9,
