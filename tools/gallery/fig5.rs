@@ -506,7 +506,10 @@ fn report(
          pixels whose footprint straddles a tier edge are not counted, pixels with no valid range count \
          as wrong. {}. The unscattered part of the return follows Beer–Lambert out and back, \
          exp(−2·OD/cos θ), to within its Monte Carlo error; the rest is light the droplets scatter \
-         forward, which still carries range but blurs it across tiers.",
+         forward, which still carries range but blurs it across tiers. The fractions at OD 3 and 5 \
+         still rise slowly with the photon count (48 pixels, OD 5: 87.9 % at 6·10⁴ photons, 91.9 % at \
+         6·10⁵): single heavy Monte Carlo samples of the scattered light win a pixel's peak search (the \
+         isolated outliers in the range images), so there they are lower bounds by a few %.",
         measured.join(", "),
         step = truth.step_m,
         gw = width_s * 1e9,
