@@ -136,7 +136,7 @@ pub fn render_with_scale(spec: &ImageSpec, scale: &ToneScale, colour_bar: bool) 
     let title_h = if spec.title.is_empty() { 0 } else { TITLE_H };
     let bar_w = if colour_bar { MARGIN + BAR_W + BAR_LABELS_W } else { 0 };
     let width = (MARGIN + img_w + bar_w + MARGIN).max(caption_width(spec) + 2 * MARGIN);
-    let height = MARGIN + title_h + img_h + 4 + spec.caption.len() * LINE_H + MARGIN;
+    let height = MARGIN + title_h + img_h + 4 + caption_gap(spec, colour_bar) + spec.caption.len() * LINE_H + MARGIN;
     let mut pic = Rgb::white(width, height);
     let (x0, y0) = (MARGIN, MARGIN + title_h);
     for row in 0..spec.height {
@@ -152,6 +152,16 @@ pub fn render_with_scale(spec: &ImageSpec, scale: &ToneScale, colour_bar: bool) 
     }
     draw_decorations(&mut pic, spec, scale, (x0, y0, img_w, img_h), colour_bar).map_err(drawing_error)?;
     Ok(pic)
+}
+
+/// Room between the image and its caption: the "no range" swatch sits under
+/// the colour bar, where the caption would otherwise run into it.
+fn caption_gap(spec: &ImageSpec, colour_bar: bool) -> usize {
+    if colour_bar && has_no_range(spec) { LINE_H } else { 0 }
+}
+
+fn has_no_range(spec: &ImageSpec) -> bool {
+    matches!(spec.tone, Tone::Range { .. }) && spec.values.iter().any(|v| v.is_nan())
 }
 
 fn caption_width(spec: &ImageSpec) -> usize {
@@ -181,7 +191,7 @@ fn draw_decorations(
     let (xi, yi, wi, hi) = (x0 as i32, y0 as i32, img_w as i32, img_h as i32);
     root.draw(&Rectangle::new([(xi - 1, yi - 1), (xi + wi, yi + hi)], TEXT.stroke_width(1)))?;
     for (i, line) in spec.caption.iter().enumerate() {
-        root.draw_text(line, &font(12), (xi, yi + hi + 6 + (i * LINE_H) as i32))?;
+        root.draw_text(line, &font(12), (xi, yi + hi + 6 + (caption_gap(spec, colour_bar) + i * LINE_H) as i32))?;
     }
     if spec.fov_mrad > 0.0 && spec.fov_mrad.is_finite() {
         draw_scale_bar(&root, spec, (xi, yi, wi, hi))?;
@@ -246,7 +256,7 @@ fn draw_colour_bar(root: &Area, spec: &ImageSpec, scale: &ToneScale, (bx, by, bh
         }
         root.draw_text(&label, &font, (bx + BAR_W as i32 + 7, (y - 6).clamp(by - 2, by + bh - 12)))?;
     }
-    if matches!(spec.tone, Tone::Range { .. }) && spec.values.iter().any(|v| v.is_nan()) {
+    if has_no_range(spec) {
         let y = by + bh + 6;
         let g = super::tone::NO_VALUE_RGB;
         root.draw(&Rectangle::new([(bx, y), (bx + BAR_W as i32, y + 10)], RGBColor(g[0], g[1], g[2]).filled()))?;
