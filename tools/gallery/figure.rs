@@ -10,16 +10,10 @@
 
 use std::path::PathBuf;
 
-/// How an image's values should be shown.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Tone {
-    /// Energies (or any non-negative signal): robust scale, intensity colour map.
-    Intensity,
-    /// Ranges in metres between `min_m` and `max_m`; NaN marks a pixel with no range.
-    Range { min_m: f64, max_m: f64 },
-    /// A signed quantity (a contrast, a Stokes component) shown on a diverging map about 0.
-    Signed,
-}
+/// How an image's values should be shown (intensity, range with NaN as
+/// "no range", signed), and one curve of a plot: the library's own types.
+pub use undique::output::plot::Series;
+pub use undique::output::tone::Tone;
 
 /// One image: row-major `values`, row 0 at the top.
 #[derive(Clone, Debug)]
@@ -36,15 +30,6 @@ pub struct ImagePanel {
     pub tone: Tone,
     /// Full field of view across the image, mrad (for a scale bar); 0 if none.
     pub fov_mrad: f64,
-}
-
-/// One curve of a plot, with optional 1-sigma error bars.
-#[derive(Clone, Debug)]
-pub struct Series {
-    pub label: String,
-    pub x: Vec<f64>,
-    pub y: Vec<f64>,
-    pub y_err: Option<Vec<f64>>,
 }
 
 /// A line plot.

@@ -20,13 +20,12 @@ mod fig7;
 mod figure;
 
 use clap::Parser;
-use figure::{FigureReport, ImagePanel, Tone};
+use figure::{FigureReport, ImagePanel};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 use undique::output::picture::{draw_sheet_png, ImageSpec};
-use undique::output::plot::{draw_plot_png, LinePlot, Series};
-use undique::output::tone;
+use undique::output::plot::{draw_plot_png, LinePlot};
 
 const FIGURES: [&str; 3] = ["fig5", "fig6", "fig7"];
 
@@ -101,17 +100,9 @@ fn main() -> ExitCode {
     if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS }
 }
 
-fn lib_tone(t: &Tone) -> tone::Tone {
-    match *t {
-        Tone::Intensity => tone::Tone::Intensity,
-        Tone::Range { min_m, max_m } => tone::Tone::Range { min_m, max_m },
-        Tone::Signed => tone::Tone::Signed,
-    }
-}
-
 fn spec(p: &ImagePanel) -> ImageSpec<'_> {
     let mut s = ImageSpec::new(&p.values, p.width, p.height);
-    s.tone = lib_tone(&p.tone);
+    s.tone = p.tone;
     s.unit = p.unit.clone();
     s.title = p.name.replace('_', " ");
     s.fov_mrad = p.fov_mrad;
@@ -217,7 +208,7 @@ fn draw(report: &FigureReport, dir: &Path, page: &Path) -> Result<String, String
             x_label: p.x_label.clone(),
             y_label: p.y_label.clone(),
             log_y: p.log_y,
-            series: p.series.iter().map(|s| Series { label: s.label.clone(), x: s.x.clone(), y: s.y.clone(), y_err: s.y_err.clone() }).collect(),
+            series: p.series.clone(),
             markers: p.markers.clone(),
         };
         let name = format!("{}.png", p.name);
