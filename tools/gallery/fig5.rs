@@ -320,7 +320,7 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         height: n,
         values: truth.range_m.iter().zip(&truth.counted).map(|(&r, &c)| if c { r } else { f64::NAN }).collect(),
         unit: "m".into(),
-        tone: range_tone.clone(),
+        tone: range_tone,
         fov_mrad,
     }];
     let mut results: Vec<OdResult> = Vec::new();
@@ -417,7 +417,7 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
             height: n,
             values: range_m,
             unit: "m".into(),
-            tone: range_tone.clone(),
+            tone: range_tone,
             fov_mrad,
         });
         results.push(r);
