@@ -138,6 +138,7 @@ fn gallery_drawing_api() {
         x_label: "x, m".into(),
         y_label: "y, J".into(),
         log_y: true,
+        y_from_zero: false,
         series: vec![
             Series { label: "a".into(), x: x.clone(), y: x.iter().map(|v| (-v / 10.0).exp()).collect(), y_err: Some(vec![0.01; 50]) },
             Series { label: "b (zeros)".into(), x: x.clone(), y: vec![0.0; 50], y_err: None },

@@ -25,6 +25,9 @@ pub struct LinePlot {
     pub x_label: String,
     pub y_label: String,
     pub log_y: bool,
+    /// A linear y axis that starts at 0 (a fraction, a count): a small change
+    /// then looks small, not like a fall to nothing.
+    pub y_from_zero: bool,
     pub series: Vec<Series>,
     /// Vertical markers: (x, label).
     pub markers: Vec<(f64, String)>,
@@ -89,6 +92,9 @@ fn ranges(plot: &LinePlot) -> ((f64, f64), (f64, f64)) {
     } else {
         if !y.0.is_finite() {
             y = (0.0, 1.0);
+        }
+        if plot.y_from_zero {
+            y.0 = y.0.min(0.0);
         }
         let span = if y.1 > y.0 { y.1 - y.0 } else { 1.0 };
         (x, (y.0 - 0.05 * span, y.1 + 0.25 * span))

@@ -90,6 +90,7 @@ pub(super) fn write_waveform_png(path: &Path, scene: &Scene, r: &RenderResult) -
         x_label: "range c·t / (2n), m".into(),
         y_label: "energy per bin, J (band: ±1σ)".into(),
         log_y: true,
+        y_from_zero: false,
         series,
         markers: vec![(gate_m(g.delay_s), "gate opens".into()), (gate_m(g.delay_s + g.width_s), "gate closes".into())],
     };

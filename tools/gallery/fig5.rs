@@ -443,6 +443,7 @@ fn report(
         x_label: "one-way optical depth of the cloud".into(),
         y_label: "fraction of pixels".into(),
         log_y: false,
+        y_from_zero: true,
         series: vec![
             Series {
                 label: format!("range right within Δ = {} m", truth.step_m),

@@ -506,6 +506,7 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         x_label: "radius in the star's plane (mm)".into(),
         y_label: "normalised N-th azimuthal component".into(),
         log_y: false,
+        y_from_zero: false,
         series: vec![
             Series {
                 label: "defocused / in focus (simulated, 1σ jackknife)".into(),

@@ -689,6 +689,7 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         x_label: "azimuth from the polarization axis (deg)".into(),
         y_label: "energy per 15° sector (J)".into(),
         log_y: false,
+        y_from_zero: false,
         series: vec![
             Series { label: "Monte Carlo".into(), x: sector_deg.clone(), y: sectors.iter().map(|s| s.0).collect(), y_err: Some(sectors.iter().map(|s| s.1).collect()) },
             Series { label: "Fourier terms up to 4φ".into(), x: sector_deg, y: fit, y_err: None },
@@ -712,6 +713,7 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         x_label: "angle off the beam (mrad)".into(),
         y_label: "energy per ring (J)".into(),
         log_y: true,
+        y_from_zero: false,
         series: ring_series,
         markers: vec![(ss_tan.atan() * 1e3, "a / z₁".into())],
     };

@@ -40,6 +40,8 @@ pub struct PlotPanel {
     pub x_label: String,
     pub y_label: String,
     pub log_y: bool,
+    /// A linear y axis from 0 (a fraction): small changes look small.
+    pub y_from_zero: bool,
     pub series: Vec<Series>,
     /// Vertical markers: (x, label), e.g. a predicted radius.
     pub markers: Vec<(f64, String)>,

@@ -208,6 +208,7 @@ fn draw(report: &FigureReport, dir: &Path, page: &Path) -> Result<String, String
             x_label: p.x_label.clone(),
             y_label: p.y_label.clone(),
             log_y: p.log_y,
+            y_from_zero: p.y_from_zero,
             series: p.series.clone(),
             markers: p.markers.clone(),
         };
