@@ -44,7 +44,7 @@ fn defocus_inverts_the_star_where_geometric_optics_says() {
     }
     assert_eq!(report.images.len(), 2);
     assert_eq!(report.plots.len(), 1);
-    for s in &report.plots[0].series {
+    for s in &report.plots[0].plot.series {
         assert!(s.y.iter().all(|v| v.is_finite()), "{}: non-finite values", s.label);
     }
 }

@@ -12,7 +12,7 @@
 // ignored test) and the gallery program (which never calls `Size::test`).
 #![allow(dead_code)]
 
-use crate::figure::{process_cpu_s, Check, FigureReport, ImagePanel, PlotPanel, Series, Tone};
+use crate::figure::{process_cpu_s, Check, FigureReport, ImagePanel, LinePlot, PlotPanel, Series, Tone};
 use glam::DVec3;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -439,26 +439,28 @@ fn report(
     let od: Vec<f64> = results.iter().map(|r| r.optical_depth).collect();
     let plots = vec![PlotPanel {
         name: "fig5_information".into(),
-        title: "3-D information content: pixels whose range is right within one range step".into(),
-        x_label: "one-way optical depth of the cloud".into(),
-        y_label: "fraction of pixels".into(),
-        log_y: false,
-        y_from_zero: true,
-        series: vec![
-            Series {
-                label: format!("range right within Δ = {} m", truth.step_m),
-                x: od.clone(),
-                y: results.iter().map(OdResult::fraction).collect(),
-                y_err: Some(results.iter().map(OdResult::fraction_stderr).collect()),
-            },
-            Series {
-                label: "range valid (right or not)".into(),
-                x: od.clone(),
-                y: results.iter().map(|r| r.valid as f64 / r.counted.max(1) as f64).collect(),
-                y_err: None,
-            },
-        ],
-        markers: vec![],
+        plot: LinePlot {
+            title: "3-D information content: pixels whose range is right within one range step".into(),
+            x_label: "one-way optical depth of the cloud".into(),
+            y_label: "fraction of pixels".into(),
+            log_y: false,
+            y_from_zero: true,
+            series: vec![
+                Series {
+                    label: format!("range right within Δ = {} m", truth.step_m),
+                    x: od.clone(),
+                    y: results.iter().map(OdResult::fraction).collect(),
+                    y_err: Some(results.iter().map(OdResult::fraction_stderr).collect()),
+                },
+                Series {
+                    label: "range valid (right or not)".into(),
+                    x: od.clone(),
+                    y: results.iter().map(|r| r.valid as f64 / r.counted.max(1) as f64).collect(),
+                    y_err: None,
+                },
+            ],
+            markers: vec![],
+        },
     }];
     let mut checks = Vec::new();
     let f0 = &results[0];

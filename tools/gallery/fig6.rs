@@ -6,7 +6,7 @@
 //! radius, and compares its first zero and its most negative point with the
 //! prediction.
 
-use crate::figure::{process_cpu_s, Check, FigureReport, ImagePanel, PlotPanel, Series, Tone};
+use crate::figure::{process_cpu_s, Check, FigureReport, ImagePanel, LinePlot, PlotPanel, Series, Tone};
 use std::f64::consts::PI;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -502,35 +502,37 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
     let r_mm: Vec<f64> = ks.iter().map(|&k| radius_px[k] * px * 1e3).collect();
     let plot = PlotPanel {
         name: "fig6_contrast_vs_radius".into(),
-        title: format!("Siemens star, N = {} cycles, blur b = {:.1} mm: N-th azimuthal component vs radius", setup.spokes, setup.blur_m * 1e3),
-        x_label: "radius in the star's plane (mm)".into(),
-        y_label: "normalised N-th azimuthal component".into(),
-        log_y: false,
-        y_from_zero: false,
-        series: vec![
-            Series {
-                label: "defocused / in focus (simulated, 1σ jackknife)".into(),
-                x: r_mm.clone(),
-                y: ks.iter().map(|&k| full.ratio[k]).collect(),
-                y_err: Some(ks.iter().map(|&k| ring_err(&|p: &Profile| p.ratio[k])).collect()),
-            },
-            Series {
-                label: "geometric optics 2J1(x)/x, x = N·b/(2r)".into(),
-                x: r_mm.clone(),
-                y: ks.iter().map(|&k| ideal[k]).collect(),
-                y_err: None,
-            },
-            Series {
-                label: "in focus, modulation / (4/π)".into(),
-                x: r_mm,
-                y: ks.iter().map(|&k| full.focused[k] * PI / 4.0).collect(),
-                y_err: Some(ks.iter().map(|&k| ring_err(&|p: &Profile| p.focused[k]) * PI / 4.0).collect()),
-            },
-        ],
-        markers: vec![
-            (pred_zero_px * px * 1e3, format!("first zero N·b/(2·{J1_ZERO:.4})")),
-            (pred_inv_px * px * 1e3, format!("strongest inversion N·b/(2·{J2_ZERO:.4})")),
-        ],
+        plot: LinePlot {
+            title: format!("Siemens star, N = {} cycles, blur b = {:.1} mm: N-th azimuthal component vs radius", setup.spokes, setup.blur_m * 1e3),
+            x_label: "radius in the star's plane (mm)".into(),
+            y_label: "normalised N-th azimuthal component".into(),
+            log_y: false,
+            y_from_zero: false,
+            series: vec![
+                Series {
+                    label: "defocused / in focus (simulated, 1σ jackknife)".into(),
+                    x: r_mm.clone(),
+                    y: ks.iter().map(|&k| full.ratio[k]).collect(),
+                    y_err: Some(ks.iter().map(|&k| ring_err(&|p: &Profile| p.ratio[k])).collect()),
+                },
+                Series {
+                    label: "geometric optics 2J1(x)/x, x = N·b/(2r)".into(),
+                    x: r_mm.clone(),
+                    y: ks.iter().map(|&k| ideal[k]).collect(),
+                    y_err: None,
+                },
+                Series {
+                    label: "in focus, modulation / (4/π)".into(),
+                    x: r_mm,
+                    y: ks.iter().map(|&k| full.focused[k] * PI / 4.0).collect(),
+                    y_err: Some(ks.iter().map(|&k| ring_err(&|p: &Profile| p.focused[k]) * PI / 4.0).collect()),
+                },
+            ],
+            markers: vec![
+                (pred_zero_px * px * 1e3, format!("first zero N·b/(2·{J1_ZERO:.4})")),
+                (pred_inv_px * px * 1e3, format!("strongest inversion N·b/(2·{J2_ZERO:.4})")),
+            ],
+        },
     };
     let photons_each = size.photons_per_batch * size.batches as u64;
     let panel = |name: &str, caption: String, values: Vec<f64>| ImagePanel {

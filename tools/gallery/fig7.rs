@@ -13,7 +13,7 @@
 //! Every error bar is the per-history standard error of the estimate
 //! (histories are independent: the scene turns stratified emission off).
 
-use crate::figure::{process_cpu_s, Check, FigureReport, ImagePanel, PlotPanel, Series, Tone};
+use crate::figure::{process_cpu_s, Check, FigureReport, ImagePanel, LinePlot, PlotPanel, Series, Tone};
 use glam::DVec3;
 use std::f64::consts::PI;
 use std::path::PathBuf;
@@ -685,16 +685,18 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
         .collect();
     let profile = PlotPanel {
         name: "fig7_crossed_azimuth".into(),
-        title: format!("Crossed channel with multiple scattering, {annulus}"),
-        x_label: "azimuth from the polarization axis (deg)".into(),
-        y_label: "energy per 15° sector (J)".into(),
-        log_y: false,
-        y_from_zero: false,
-        series: vec![
-            Series { label: "Monte Carlo".into(), x: sector_deg.clone(), y: sectors.iter().map(|s| s.0).collect(), y_err: Some(sectors.iter().map(|s| s.1).collect()) },
-            Series { label: "Fourier terms up to 4φ".into(), x: sector_deg, y: fit, y_err: None },
-        ],
-        markers: vec![(45.0, "45°".into()), (135.0, "135°".into()), (225.0, "225°".into()), (315.0, "315°".into())],
+        plot: LinePlot {
+            title: format!("Crossed channel with multiple scattering, {annulus}"),
+            x_label: "azimuth from the polarization axis (deg)".into(),
+            y_label: "energy per 15° sector (J)".into(),
+            log_y: false,
+            y_from_zero: false,
+            series: vec![
+                Series { label: "Monte Carlo".into(), x: sector_deg.clone(), y: sectors.iter().map(|s| s.0).collect(), y_err: Some(sectors.iter().map(|s| s.1).collect()) },
+                Series { label: "Fourier terms up to 4φ".into(), x: sector_deg, y: fit, y_err: None },
+            ],
+            markers: vec![(45.0, "45°".into()), (135.0, "135°".into()), (225.0, "225°".into()), (315.0, "315°".into())],
+        },
     };
     let ring_mrad: Vec<f64> = (0..layout.rings).map(|k| ((k as f64 + 0.5) * RING_WIDTH_PX * layout.pitch_m / layout.image_distance_m).atan() * 1e3).collect();
     let mut ring_series = Vec::new();
@@ -709,13 +711,15 @@ pub fn run(size: &Size) -> Result<FigureReport, String> {
     }
     let rings = PlotPanel {
         name: "fig7_single_rings".into(),
-        title: "Single scattering by rings: Monte Carlo and the lidar equation".into(),
-        x_label: "angle off the beam (mrad)".into(),
-        y_label: "energy per ring (J)".into(),
-        log_y: true,
-        y_from_zero: false,
-        series: ring_series,
-        markers: vec![(ss_tan.atan() * 1e3, "a / z₁".into())],
+        plot: LinePlot {
+            title: "Single scattering by rings: Monte Carlo and the lidar equation".into(),
+            x_label: "angle off the beam (mrad)".into(),
+            y_label: "energy per ring (J)".into(),
+            log_y: true,
+            y_from_zero: false,
+            series: ring_series,
+            markers: vec![(ss_tan.atan() * 1e3, "a / z₁".into())],
+        },
     };
 
     let notes = format!(

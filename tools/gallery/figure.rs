@@ -12,7 +12,7 @@ use std::path::PathBuf;
 
 /// How an image's values should be shown (intensity, range with NaN as
 /// "no range", signed), and one curve of a plot: the library's own types.
-pub use undique::output::plot::Series;
+pub use undique::output::plot::{LinePlot, Series};
 pub use undique::output::tone::Tone;
 
 /// One image: row-major `values`, row 0 at the top.
@@ -32,19 +32,11 @@ pub struct ImagePanel {
     pub fov_mrad: f64,
 }
 
-/// A line plot.
+/// A line plot, named for its file.
 #[derive(Clone, Debug)]
 pub struct PlotPanel {
     pub name: String,
-    pub title: String,
-    pub x_label: String,
-    pub y_label: String,
-    pub log_y: bool,
-    /// A linear y axis from 0 (a fraction): small changes look small.
-    pub y_from_zero: bool,
-    pub series: Vec<Series>,
-    /// Vertical markers: (x, label), e.g. a predicted radius.
-    pub markers: Vec<(f64, String)>,
+    pub plot: LinePlot,
 }
 
 /// One comparison with the expected physics.

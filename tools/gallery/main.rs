@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 use undique::output::picture::{draw_sheet_png, ImageSpec};
-use undique::output::plot::{draw_plot_png, LinePlot};
+use undique::output::plot::draw_plot_png;
 
 const FIGURES: [&str; 3] = ["fig5", "fig6", "fig7"];
 
@@ -203,18 +203,9 @@ fn draw(report: &FigureReport, dir: &Path, page: &Path) -> Result<String, String
         md.push_str(&format!("![{stem}]({rel}/{name})\n\n"));
     }
     for p in &report.plots {
-        let plot = LinePlot {
-            title: p.title.clone(),
-            x_label: p.x_label.clone(),
-            y_label: p.y_label.clone(),
-            log_y: p.log_y,
-            y_from_zero: p.y_from_zero,
-            series: p.series.clone(),
-            markers: p.markers.clone(),
-        };
         let name = format!("{}.png", p.name);
-        draw_plot_png(&dir.join(&name), &plot).map_err(|e| e.to_string())?;
-        md.push_str(&format!("![{}]({rel}/{name})\n\n", p.title));
+        draw_plot_png(&dir.join(&name), &p.plot).map_err(|e| e.to_string())?;
+        md.push_str(&format!("![{}]({rel}/{name})\n\n", p.plot.title));
     }
     md.push_str("| check | expected | measured | holds |\n|---|---|---|---|\n");
     for c in &report.checks {
