@@ -3,7 +3,14 @@
 //! 2, HG g = 0.9) at 1.5·10⁵ photons, where the error bars are known to be
 //! overconfident (its fog bins sat 25–35 % below direct mode with 3–4 %
 //! errors), raises the warning for every seed tried; a converged run (the
-//! default scene's fog at optical depth 0.5, 2·10⁵ photons) raises none.
+//! default scene's fog at optical depth 0.3, 2·10⁵ photons) raises none.
+//!
+//! At optical depth 0.5 the converged case is not one: its second-order
+//! tally (7 % of the light) has a high-score tail slope of 3.0 ± 0.2 over
+//! seeds 1–6, at the check's limit of 3, with the engine of 2026-12-18 before
+//! and after the natural-light loop alike (2.85–3.38 and 2.91–3.28). At 0.3
+//! that tally carries 3 % and is not checked, and every checked tally has a
+//! slope above 4.5.
 
 use std::path::Path;
 use std::process::Command;
@@ -72,7 +79,7 @@ fn fog_at_the_lens_raises_the_warning_and_a_converged_run_does_not() {
     }
     let thin = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/default.toml"))
         .unwrap()
-        .replace("optical_depth = 1.0", "optical_depth = 0.5");
+        .replace("optical_depth = 1.0", "optical_depth = 0.3");
     std::fs::write(d.join("thin.toml"), thin).unwrap();
     for seed in ["1", "2"] {
         let (stderr, stats) = render(d, "thin.toml", "2e5", seed);

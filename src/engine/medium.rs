@@ -16,9 +16,27 @@ pub struct Layer {
     pub profile: ExtinctionProfile,
     pub single_scattering_albedo: f64,
     pub phase: Arc<dyn PhaseFunction>,
+    /// The coefficients of T(s) = s·(a₀ + s·(a₁ + s·a₂)), the profile's
+    /// integral (a₀ = c₀, a₁ = c₁/2, a₂ = c₂/3), and 1/c₀ (0 when c₀ = 0),
+    /// so that free paths divide once.
+    tau_coeffs: [f64; 3],
+    inv_c0: f64,
 }
 
 impl Layer {
+    fn new(cloud: &Cloud) -> Self {
+        let [c0, c1, c2] = cloud.profile.coeffs_per_m;
+        Self {
+            z_start_m: cloud.z_start_m,
+            z_end_m: cloud.z_end_m,
+            profile: cloud.profile,
+            single_scattering_albedo: cloud.single_scattering_albedo,
+            phase: phase::build(&cloud.phase),
+            tau_coeffs: [c0, 0.5 * c1, c2 / 3.0],
+            inv_c0: if c0 > 0.0 { 1.0 / c0 } else { 0.0 },
+        }
+    }
+
     fn thickness_m(&self) -> f64 {
         self.z_end_m - self.z_start_m
     }
@@ -26,7 +44,9 @@ impl Layer {
     /// Cumulative optical depth along +z from the cloud start to `z`.
     #[inline]
     fn tau_z(&self, z: f64) -> f64 {
-        self.profile.optical_depth((z - self.z_start_m).clamp(0.0, self.thickness_m()))
+        let [a0, a1, a2] = self.tau_coeffs;
+        let s = (z - self.z_start_m).clamp(0.0, self.thickness_m());
+        s * (a0 + s * (a1 + s * a2))
     }
 
     /// The z where the cumulative optical depth T(z) reaches `tau`
@@ -36,13 +56,13 @@ impl Layer {
         let [c0, c1, c2] = self.profile.coeffs_per_m;
         let thickness = self.thickness_m();
         let depth = match self.profile.shape {
-            ProfileShape::Uniform => tau / c0,
+            ProfileShape::Uniform => tau * self.inv_c0,
             // c0 s + c1 s²/2 = τ, root in the cancellation-free form.
             ProfileShape::Linear => {
                 let disc = (c0 * c0 + 2.0 * c1 * tau).max(0.0);
                 2.0 * tau / (c0 + disc.sqrt())
             }
-            ProfileShape::Parabolic if c2 == 0.0 && c1 == 0.0 => tau / c0,
+            ProfileShape::Parabolic if c2 == 0.0 && c1 == 0.0 => tau * self.inv_c0,
             // A cubic c0 s + c1 s²/2 + c2 s³/3 = τ: bracketed Newton on the
             // closed-form T, which converges to machine precision.
             ProfileShape::Parabolic => invert_monotone(|s| self.profile.optical_depth(s), |s| self.profile.sigma_per_m(s), tau, thickness),
@@ -90,16 +110,7 @@ pub struct StratifiedMedium {
 
 impl StratifiedMedium {
     pub fn new(clouds: &[Cloud]) -> Self {
-        let mut layers: Vec<Layer> = clouds
-            .iter()
-            .map(|c| Layer {
-                z_start_m: c.z_start_m,
-                z_end_m: c.z_end_m,
-                profile: c.profile,
-                single_scattering_albedo: c.single_scattering_albedo,
-                phase: phase::build(&c.phase),
-            })
-            .collect();
+        let mut layers: Vec<Layer> = clouds.iter().map(Layer::new).collect();
         layers.sort_by(|a, b| a.z_start_m.total_cmp(&b.z_start_m));
         Self { layers }
     }
@@ -168,7 +179,9 @@ impl StratifiedMedium {
         }
         let z_limit = p.z + d.z * max_distance_m;
         let dz_abs = d.z.abs();
-        let mut remaining = tau;
+        // The optical depth still to travel, as an increment of T along z
+        // (τ·|d_z|): the comparisons then need no division.
+        let mut remaining_z = tau * dz_abs;
         let upward = d.z > 0.0;
         let n = self.layers.len();
         for k in 0..n {
@@ -185,15 +198,15 @@ impl StratifiedMedium {
             }
             let ta = l.tau_z(a);
             let tb = l.tau_z(b);
-            let segment_tau = (tb - ta).abs() / dz_abs;
-            if segment_tau > remaining {
+            let segment_z = (tb - ta).abs();
+            if segment_z > remaining_z {
                 // T(z_hit) = T(a) ± remaining·|d_z|.
-                let t_hit = if upward { ta + remaining * dz_abs } else { ta - remaining * dz_abs };
+                let t_hit = if upward { ta + remaining_z } else { ta - remaining_z };
                 let z_hit = l.z_at_tau(t_hit.max(0.0));
                 let distance_m = ((z_hit - p.z) / d.z).max(0.0);
                 return FreePath::Interaction { distance_m, layer: i };
             }
-            remaining -= segment_tau;
+            remaining_z -= segment_z;
         }
         FreePath::Beyond
     }

@@ -11,6 +11,7 @@ pub mod fom;
 pub mod geometry;
 pub mod local_estimate;
 pub mod medium;
+pub mod natural_light;
 pub mod phase_lut;
 pub mod ray_distance;
 pub mod result;
@@ -21,6 +22,7 @@ pub mod stratify;
 pub mod sums;
 pub mod transport;
 pub mod variance_reduction;
+pub mod ziggurat;
 
 pub use local_estimate::ApertureSampling;
 pub use result::RenderResult;

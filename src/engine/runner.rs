@@ -53,6 +53,11 @@ impl Uniform for ChunkRng {
         // 53 random bits → [0, 1).
         (self.0.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
+
+    #[inline]
+    fn exponential(&mut self) -> f64 {
+        super::ziggurat::exponential(|| self.0.next_u64())
+    }
 }
 
 /// What one chunk produced.
@@ -581,6 +586,9 @@ fn run_chunk(
     out: &mut ChunkOutput,
 ) {
     let stratified = world.window.is_some_and(|w| w.stratified_emission);
+    // Direct mode's own loop when the light stays natural (DirectCapture is
+    // the only estimator without a weight window).
+    let natural = super::natural_light::applies(world);
     let mut rng = ChunkRng::new(seed, chunk);
     let mut sink = HistorySink::default();
     let mut stack = Vec::new();
@@ -591,7 +599,11 @@ fn run_chunk(
         let stratum = Stratum { index: chunk * CHUNK_PHOTONS + j, count: total };
         out.stats.begin_history(stratum.index);
         sink.stratum = stratified.then_some(HistoryStratum { stratum, key: seed });
-        run_history(world, estimator, &mut rng, &mut sink, &mut out.budget, &mut out.counts, &mut stack);
+        if natural {
+            super::natural_light::run_history(world, &mut rng, &mut sink, &mut out.budget, &mut out.counts);
+        } else {
+            run_history(world, estimator, &mut rng, &mut sink, &mut out.budget, &mut out.counts, &mut stack);
+        }
         if cube.is_none() && !sink.detections.is_empty() {
             out.detections.extend_from_slice(&sink.detections);
             out.history_ends.push(out.detections.len() as u32);

@@ -27,8 +27,31 @@ pub struct Emission {
 #[derive(Debug, Clone)]
 pub struct SourceSet {
     sources: Vec<Source>,
+    /// Per source, what its emission needs that does not change per photon.
+    frames: Vec<EmitterFrame>,
     cumulative: Vec<f64>,
     pub total_energy_j: f64,
+}
+
+/// A beam's axis completed to an orthonormal basis, and 1 − cos of its half
+/// divergence (2 sin²(θ_half/2), without cancellation).
+#[derive(Debug, Clone, Copy)]
+struct EmitterFrame {
+    e1: DVec3,
+    e2: DVec3,
+    one_minus_cos_half: f64,
+}
+
+impl EmitterFrame {
+    fn new(source: &Source) -> Self {
+        match &source.emitter {
+            Emitter::Beam { direction, divergence_rad, .. } => {
+                let (e1, e2) = orthonormal_basis(*direction);
+                Self { e1, e2, one_minus_cos_half: 2.0 * (0.25 * divergence_rad).sin().powi(2) }
+            }
+            Emitter::Pattern { .. } => Self { e1: DVec3::X, e2: DVec3::Y, one_minus_cos_half: 0.0 },
+        }
+    }
 }
 
 /// SplitMix64 (Steele, Lea and Flood 2014): a bijective 64-bit mixer, for
@@ -43,6 +66,11 @@ pub fn splitmix64(mut x: u64) -> u64 {
 /// A stream of uniform numbers in [0, 1).
 pub trait Uniform {
     fn uniform(&mut self) -> f64;
+    /// An exponential deviate of mean 1: the optical depth of a free path.
+    #[inline]
+    fn exponential(&mut self) -> f64 {
+        -(1.0 - self.uniform()).ln()
+    }
     /// A standard normal deviate (Box–Muller, one of the pair).
     fn normal(&mut self) -> f64 {
         let u1 = 1.0 - self.uniform();
@@ -62,23 +90,56 @@ impl SourceSet {
                 acc
             })
             .collect();
-        Self { sources: sources.to_vec(), cumulative, total_energy_j }
+        Self { sources: sources.to_vec(), frames: sources.iter().map(EmitterFrame::new).collect(), cumulative, total_energy_j }
+    }
+
+    /// Whether every source emits natural (unpolarized) light.
+    pub fn all_unpolarized(&self) -> bool {
+        self.sources.iter().all(|s| s.stokes[1..] == [0.0; 3])
     }
 
     /// A photon from a source picked in proportion to its energy. With a
     /// `stratum`, a beam's direction is drawn within that stratum of the
     /// direction space (see `stratify`); pattern sources ignore it.
     pub fn emit(&self, rng: &mut impl Uniform, stratum: Option<Stratum>) -> Emission {
-        let pick = rng.uniform();
-        let index = self.cumulative.iter().position(|&c| pick < c).unwrap_or(self.sources.len() - 1);
-        emit_from(&self.sources[index], rng, stratum)
+        let (index, ray) = self.emit_ray(rng, stratum);
+        let source = &self.sources[index];
+        Emission {
+            position: ray.position,
+            direction: ray.direction,
+            time_s: ray.time_s,
+            stokes: source.stokes,
+            reference: stokes::perpendicular_part(source.polarization_axis, ray.direction),
+        }
+    }
+
+    /// Where, whither and when a photon leaves, without its polarization
+    /// (natural light needs no reference axis); also the source's index.
+    #[inline]
+    pub fn emit_ray(&self, rng: &mut impl Uniform, stratum: Option<Stratum>) -> (usize, Ray) {
+        let index = if self.sources.len() == 1 {
+            // One source: the pick would always give it, and draws nothing.
+            0
+        } else {
+            let pick = rng.uniform();
+            self.cumulative.iter().position(|&c| pick < c).unwrap_or(self.sources.len() - 1)
+        };
+        (index, emit_from(&self.sources[index], &self.frames[index], rng, stratum))
     }
 }
 
-fn emit_from(source: &Source, rng: &mut impl Uniform, stratum: Option<Stratum>) -> Emission {
+/// An emitted photon's position, direction and time.
+#[derive(Debug, Clone, Copy)]
+pub struct Ray {
+    pub position: DVec3,
+    pub direction: DVec3,
+    pub time_s: f64,
+}
+
+fn emit_from(source: &Source, frame: &EmitterFrame, rng: &mut impl Uniform, stratum: Option<Stratum>) -> Ray {
     let (position, direction) = match &source.emitter {
         Emitter::Beam { position, direction, diameter_m, divergence_rad, profile } => {
-            let (e1, e2) = orthonormal_basis(*direction);
+            let (e1, e2) = (frame.e1, frame.e2);
             let origin = if *diameter_m > 0.0 {
                 let (x, y) = crate::optics::sampling::unit_disk(|| rng.uniform());
                 *position + (e1 * x + e2 * y) * (0.5 * diameter_m)
@@ -88,9 +149,9 @@ fn emit_from(source: &Source, rng: &mut impl Uniform, stratum: Option<Stratum>) 
             let dir = match stratum {
                 Some(st) => {
                     let (u, v) = st.point(rng);
-                    beam_direction_at(*direction, e1, e2, *divergence_rad, *profile, concentric_disk(u, v))
+                    beam_direction_at(*direction, e1, e2, *divergence_rad, frame.one_minus_cos_half, *profile, concentric_disk(u, v))
                 }
-                None => beam_direction(*direction, e1, e2, *divergence_rad, *profile, rng),
+                None => beam_direction(*direction, e1, e2, *divergence_rad, frame.one_minus_cos_half, *profile, rng),
             };
             (origin, dir)
         }
@@ -118,27 +179,19 @@ fn emit_from(source: &Source, rng: &mut impl Uniform, stratum: Option<Stratum>) 
             PulseShape::Gaussian { fwhm_s } => rng.normal() * fwhm_s / FWHM_PER_SIGMA,
             PulseShape::Rectangular { width_s } => rng.uniform() * width_s,
         };
-    Emission {
-        position,
-        direction,
-        time_s,
-        stokes: source.stokes,
-        reference: stokes::perpendicular_part(source.polarization_axis, direction),
-    }
+    Ray { position, direction, time_s }
 }
 
 /// Direction within a beam: uniform in solid angle inside the cone for a
 /// top-hat, or a 2-D Gaussian in angle whose 1/e² half-width is half the
 /// full divergence.
-fn beam_direction(axis: DVec3, e1: DVec3, e2: DVec3, divergence_rad: f64, profile: BeamProfile, rng: &mut impl Uniform) -> DVec3 {
+fn beam_direction(axis: DVec3, e1: DVec3, e2: DVec3, divergence_rad: f64, one_minus_cos_half: f64, profile: BeamProfile, rng: &mut impl Uniform) -> DVec3 {
     if divergence_rad == 0.0 {
         return axis;
     }
     let half = 0.5 * divergence_rad;
     match profile {
         BeamProfile::TopHat => {
-            // 1 − cos θ_half = 2 sin²(θ_half/2), without cancellation.
-            let one_minus_cos_half = 2.0 * (0.5 * half).sin().powi(2);
             let cos_t = 1.0 - rng.uniform() * one_minus_cos_half;
             let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
             let (c, s) = crate::optics::sampling::unit_circle(|| rng.uniform());
@@ -163,7 +216,7 @@ fn beam_direction(axis: DVec3, e1: DVec3, e2: DVec3, divergence_rad: f64, profil
 /// disk. Top hat: 1 − cos θ = ρ²·(1 − cos θ_half), uniform in solid angle.
 /// Gaussian: the angle radius sqrt(−2 ln(1 − ρ²))·σ is Rayleigh-distributed,
 /// as the length of the two per-axis normals is. The azimuth is the point's.
-fn beam_direction_at(axis: DVec3, e1: DVec3, e2: DVec3, divergence_rad: f64, profile: BeamProfile, (x, y): (f64, f64)) -> DVec3 {
+fn beam_direction_at(axis: DVec3, e1: DVec3, e2: DVec3, divergence_rad: f64, one_minus_cos_half: f64, profile: BeamProfile, (x, y): (f64, f64)) -> DVec3 {
     let rho2 = x * x + y * y;
     if divergence_rad == 0.0 || rho2 == 0.0 {
         return axis;
@@ -173,7 +226,7 @@ fn beam_direction_at(axis: DVec3, e1: DVec3, e2: DVec3, divergence_rad: f64, pro
     let half = 0.5 * divergence_rad;
     let (cos_t, sin_t) = match profile {
         BeamProfile::TopHat => {
-            let cos_t = 1.0 - rho2 * 2.0 * (0.5 * half).sin().powi(2);
+            let cos_t = 1.0 - rho2 * one_minus_cos_half;
             (cos_t, (1.0 - cos_t * cos_t).max(0.0).sqrt())
         }
         BeamProfile::Gaussian => {

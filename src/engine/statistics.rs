@@ -51,6 +51,8 @@ pub struct ChunkStats {
     batches: u64,
     /// The batch of the current history.
     batch: usize,
+    /// The index that follows the current history's.
+    next_index: Option<u64>,
     /// `[batch][tally][Σx, Σx²]`.
     pub batch_moments: [[[f64; 2]; STAT_TALLIES]; BATCHES],
     pub batch_photons: [u64; BATCHES],
@@ -66,6 +68,7 @@ impl ChunkStats {
         Self {
             batches: StatSums::batch_count(run_photons) as u64,
             batch: 0,
+            next_index: None,
             batch_moments: [[[0.0; 2]; STAT_TALLIES]; BATCHES],
             batch_photons: [0; BATCHES],
             high_moments: [[0.0; 2]; STAT_TALLIES],
@@ -75,7 +78,15 @@ impl ChunkStats {
 
     /// Starts history `index` of the run (every history, scoring or not).
     pub fn begin_history(&mut self, index: u64) {
-        self.batch = (index % self.batches) as usize;
+        // Histories come in order within a chunk: step the batch instead
+        // of dividing, and divide only where a chunk starts.
+        self.batch = if self.next_index == Some(index) {
+            let next = self.batch + 1;
+            if next as u64 == self.batches { 0 } else { next }
+        } else {
+            (index % self.batches) as usize
+        };
+        self.next_index = Some(index + 1);
         self.batch_photons[self.batch] += 1;
     }
 

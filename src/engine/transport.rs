@@ -152,7 +152,7 @@ fn run_branch(
                     force_collision(world, &mut photon, h.distance_m, rng, counts, stack)
                 }
                 _ => {
-                    let tau = -(1.0 - rng.uniform()).ln();
+                    let tau = rng.exponential();
                     world.medium.free_path(photon.position, photon.direction, tau, flight_limit_m)
                 }
             }
@@ -256,7 +256,7 @@ fn absorbed_by(budget: &mut EnergyBudget, surface: SurfaceId, energy_j: f64) {
 fn force_collision(world: &World, photon: &mut Photon, hit_m: f64, rng: &mut impl Uniform, counts: &mut HistoryCounts, stack: &mut Vec<Branch>) -> FreePath {
     let tau_hit = world.medium.optical_depth(photon.position, photon.direction, hit_m);
     if tau_hit < MIN_FORCED_OPTICAL_DEPTH {
-        let tau = -(1.0 - rng.uniform()).ln();
+        let tau = rng.exponential();
         return world.medium.free_path(photon.position, photon.direction, tau, hit_m);
     }
     let one_minus_t = -(-tau_hit).exp_m1();

@@ -142,6 +142,10 @@ impl FournierForand {
 }
 
 impl PhaseFunction for FournierForand {
+    /// F12 ≡ 0.
+    fn keeps_natural_light(&self) -> bool {
+        true
+    }
     /// F11 diverges at θ = 0; cos θ = 1 stands for every angle below its
     /// resolution, and gets the density at s = 2⁻⁶⁰ (θ ≈ 2·10⁻⁹ rad).
     fn matrix(&self, cos_theta: f64) -> PhaseMatrix {

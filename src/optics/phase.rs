@@ -69,6 +69,13 @@ pub trait PhaseFunction: Send + Sync + Debug {
 
     fn name(&self) -> String;
 
+    /// Whether natural light stays natural after scattering: F12 ≡ 0, so
+    /// that S′ = F·(1, 0, 0, 0) has no Q, U or V. Only a phase function
+    /// that knows this says so; the default is the safe answer.
+    fn keeps_natural_light(&self) -> bool {
+        false
+    }
+
     /// The tabulated phase matrix and its cumulative F11·sin θ look-up
     /// table, for phase functions that sample from one (Mie, spheroids,
     /// tabulated files); `None` for closed forms.
@@ -157,6 +164,10 @@ pub fn sample_azimuth(f: &PhaseMatrix, s: [f64; 4], mut uniform: impl FnMut() ->
 pub struct Isotropic;
 
 impl PhaseFunction for Isotropic {
+    /// F12 ≡ 0.
+    fn keeps_natural_light(&self) -> bool {
+        true
+    }
     fn matrix(&self, _cos_theta: f64) -> PhaseMatrix {
         PhaseMatrix { f11: INV_4PI, f12: 0.0, f22: 0.0, f33: 0.0, f34: 0.0, f44: 0.0 }
     }
@@ -197,6 +208,10 @@ impl HenyeyGreenstein {
 }
 
 impl PhaseFunction for HenyeyGreenstein {
+    /// F12 ≡ 0.
+    fn keeps_natural_light(&self) -> bool {
+        true
+    }
     fn matrix(&self, cos_theta: f64) -> PhaseMatrix {
         PhaseMatrix::non_polarizing(self.f11(cos_theta))
     }

@@ -15,9 +15,10 @@ pub fn unit_disk(mut uniform: impl FnMut() -> f64) -> (f64, f64) {
     }
 }
 
-/// (cos φ, sin φ) for φ uniform on [0, 2π): a disk point projected onto
-/// the circle. Points very near the centre are redrawn so that the
-/// projection keeps full precision.
+/// (cos φ, sin φ) for φ uniform on [0, 2π), without a square root: for a
+/// disk point at angle α, ((x² − y²)/r², 2xy/r²) is the point at 2α, and
+/// 2α mod 2π is as uniform as α (von Neumann 1951). Points very near the
+/// centre are redrawn so that the quotients keep full precision.
 #[inline]
 pub fn unit_circle(mut uniform: impl FnMut() -> f64) -> (f64, f64) {
     loop {
@@ -25,8 +26,8 @@ pub fn unit_circle(mut uniform: impl FnMut() -> f64) -> (f64, f64) {
         let y = 2.0 * uniform() - 1.0;
         let r2 = x * x + y * y;
         if r2 <= 1.0 && r2 > 1e-12 {
-            let inv = 1.0 / r2.sqrt();
-            return (x * inv, y * inv);
+            let inv = 1.0 / r2;
+            return ((x * x - y * y) * inv, 2.0 * x * y * inv);
         }
     }
 }
@@ -56,7 +57,7 @@ mod tests {
             sectors[sector(x, y)] += 1;
             rings[((x * x + y * y) * 8.0).min(7.0) as usize] += 1;
             let (c, s) = unit_circle(|| rng.next());
-            assert!((c * c + s * s - 1.0).abs() < 1e-14);
+            assert!((c * c + s * s - 1.0).abs() < 1e-14, "{c} {s}");
             circle[sector(c, s)] += 1;
         }
         let chi2 = |counts: &[u32]| {

@@ -33,6 +33,10 @@ impl TwoTermHg {
 }
 
 impl PhaseFunction for TwoTermHg {
+    /// F12 ≡ 0.
+    fn keeps_natural_light(&self) -> bool {
+        true
+    }
     fn matrix(&self, cos_theta: f64) -> PhaseMatrix {
         PhaseMatrix::non_polarizing(self.f11(cos_theta))
     }
