@@ -52,6 +52,7 @@ pub fn run_history(world: &World, rng: &mut impl Uniform, sink: &mut HistorySink
     let camera = world.camera;
     let weight_j = world.photon_weight_j;
     let speed = world.speed_m_per_s;
+    let per_speed = 1.0 / speed;
     let aperture_r = camera.aperture_radius_m;
     let (mut position, mut direction, mut time_s) = (e.position, e.direction, e.time_s);
     let mut scatterings = 0u32;
@@ -73,7 +74,7 @@ pub fn run_history(world: &World, rng: &mut impl Uniform, sink: &mut HistorySink
         let hit = world.geometry.intersect(position, direction, interaction_m);
         let flight_m = hit.map_or(interaction_m, |h| h.distance_m);
         if let Some((s, q)) = camera.aperture_crossing(position, direction, flight_m) {
-            let arrival_s = time_s + s / speed;
+            let arrival_s = time_s + s * per_speed;
             if let (Some(bin), Some(image)) = (world.time_bins.bin_of(arrival_s), camera.image(q, direction)) {
                 sink.push(Detection {
                     bin: bin as u32,
@@ -86,7 +87,7 @@ pub fn run_history(world: &World, rng: &mut impl Uniform, sink: &mut HistorySink
             return;
         }
         position += direction * flight_m;
-        time_s += flight_m / speed;
+        time_s += flight_m * per_speed;
         match (hit, path) {
             (Some(h), _) => {
                 counts.reflections += 1;

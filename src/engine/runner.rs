@@ -58,6 +58,11 @@ impl Uniform for ChunkRng {
     fn exponential(&mut self) -> f64 {
         super::ziggurat::exponential(|| self.0.next_u64())
     }
+
+    #[inline]
+    fn normal(&mut self) -> f64 {
+        super::ziggurat::normal(|| self.0.next_u64())
+    }
 }
 
 /// What one chunk produced.
