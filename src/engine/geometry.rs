@@ -92,12 +92,18 @@ impl Geometry {
     }
 
     /// First surface hit by the ray `p + s d`, 0 < s ≤ max_distance_m.
+    #[inline]
     pub fn intersect(&self, p: DVec3, d: DVec3, max_distance_m: f64) -> Option<Hit> {
         // A segment that stays above every target top (and so above the
-        // background) meets nothing: most flights inside a cloud.
+        // background) meets nothing: most flights inside a cloud. Inlined,
+        // so that this test costs no call.
         if p.z.max(p.z + d.z * max_distance_m) < self.targets_top_z_m {
             return None;
         }
+        self.intersect_surfaces(p, d, max_distance_m)
+    }
+
+    fn intersect_surfaces(&self, p: DVec3, d: DVec3, max_distance_m: f64) -> Option<Hit> {
         let mut best: Option<Hit> = None;
         let mut limit = max_distance_m;
         if d.z > 0.0 {

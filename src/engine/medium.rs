@@ -161,6 +161,7 @@ impl StratifiedMedium {
     /// Draws the distance to the next interaction for a photon at `p` moving
     /// along unit `d`, given the optical depth `tau` it may still travel
     /// (τ = −ln ξ), looking no farther than `max_distance_m`.
+    #[inline]
     pub fn free_path(&self, p: DVec3, d: DVec3, tau: f64, max_distance_m: f64) -> FreePath {
         if d.z.abs() < 1e-12 {
             // Horizontal: σ is constant along the ray.
