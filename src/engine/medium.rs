@@ -201,6 +201,11 @@ impl StratifiedMedium {
             let tb = l.tau_z(b);
             let segment_z = (tb - ta).abs();
             if segment_z > remaining_z {
+                // Inside a uniform cloud from the start, the path is τ/σ
+                // (the common case: no division, and no detour through z).
+                if a == p.z && remaining_z == tau * dz_abs && l.profile.shape == ProfileShape::Uniform && l.inv_c0 > 0.0 {
+                    return FreePath::Interaction { distance_m: tau * l.inv_c0, layer: i };
+                }
                 // T(z_hit) = T(a) ± remaining·|d_z|.
                 let t_hit = if upward { ta + remaining_z } else { ta - remaining_z };
                 let z_hit = l.z_at_tau(t_hit.max(0.0));
