@@ -26,6 +26,13 @@ fn thread_cpu_ns() -> Option<u64> {
     s.split_whitespace().next()?.parse().ok()
 }
 
+/// Peak of the bright bench cube, J: like the default scene served (1 mJ
+/// a few metres away; `serve` puts a neutral-density filter of OD ≈ 4 in
+/// front of G = 1), every pixel then holds 10² to 10⁵ primary electrons in
+/// the gate, where the synthetic cube of [`Bench::new`] holds ≈ 1 to 100 at
+/// G = 200.
+pub const BRIGHT_PEAK_J: f64 = 4e-11;
+
 /// Bin width of the synthetic cube, ps.
 pub const BENCH_BIN_PS: u64 = 100;
 
@@ -46,12 +53,16 @@ pub struct BenchCase {
     /// A new gate every frame (delays off bin edges), as in a gate sweep;
     /// otherwise the same gate every frame.
     pub sweep: bool,
+    /// The gain (and neutral-density filter) chosen as `serve` chooses
+    /// them (`Sensor::choose_gain(0.7, 1..=10⁶)` on the case's first gate);
+    /// otherwise the default detector's gain of 200.
+    pub serve_gain: bool,
 }
 
 impl BenchCase {
     /// The full pipeline: noise, trapezoidal gate, analyzer, a new gate each frame.
     pub fn full(frames: usize, format: PixelFormat) -> Self {
-        BenchCase { frames, format, noise: true, noise_model: NoiseModel::Exact, ramp_ps: 250, analyzer: true, sweep: true }
+        BenchCase { frames, format, noise: true, noise_model: NoiseModel::Exact, ramp_ps: 250, analyzer: true, sweep: true, serve_gain: false }
     }
 }
 
@@ -71,8 +82,13 @@ impl Bench {
     /// `pixels × pixels` detector, `bins` bins of 100 ps; returns of about
     /// 100 photoelectrons per pixel in a 1 ns gate.
     pub fn new(pixels: usize, bins: usize) -> Self {
+        Self::with_peak(pixels, bins, 4e-17)
+    }
+
+    /// As [`Bench::new`], with the brightest bin of a return at `peak_j` J.
+    pub fn with_peak(pixels: usize, bins: usize, peak_j: f64) -> Self {
         let tb = TimeBinning { start_s: 0.0, bin_width_s: BENCH_BIN_PS as f64 * 1e-12, bins };
-        let cube = ladar_cube(pixels, bins, 4e-17);
+        let cube = ladar_cube(pixels, bins, peak_j);
         let optics = OpticalParams { wavelength_m: 532e-9, refractive_index: 1.0, pulse_center_s: 0.0 };
         let sensor = Sensor::from_cube(&cube, pixels, pixels, tb, optics, detector(true)).expect("valid synthetic sensor");
         Bench { sensor, pixels, bins }
@@ -95,6 +111,10 @@ impl Bench {
             let delay = if case.sweep { (i as u64 * 7_919 + 13) % (span_ps - width_ps + 1) } else { span_ps / 3 + 17 };
             GateSpec { delay_ps: delay, width_ps, rise_ps: case.ramp_ps, fall_ps: case.ramp_ps }
         };
+        if case.serve_gain {
+            self.sensor.set_default_gate(gate_for(0));
+            self.sensor.choose_gain(0.7, 1.0..=1e6);
+        }
         // What `serve` has done for the scene's analyzer when it loaded.
         self.sensor.prepare_analyzer(&analyzer);
         let mut out = vec![0u8; self.sensor.payload_len(case.format)];
@@ -145,15 +165,17 @@ pub fn frame_timing(pixels: usize, bins: usize, frames: usize, format: PixelForm
 /// and prints a table unless `json`.
 pub fn run_cli(json: bool) -> serde_json::Value {
     let bins = 160;
-    let cases = |frames: usize| -> [(&str, BenchCase); 8] {
+    let cases = |frames: usize| -> [(&str, BenchCase); 9] {
         let f = PixelFormat::Mono12;
-        let rect = |noise, noise_model, sweep| BenchCase { frames, format: f, noise, noise_model, ramp_ps: 0, analyzer: false, sweep };
+        let rect = |noise, noise_model, sweep| BenchCase { frames, format: f, noise, noise_model, ramp_ps: 0, analyzer: false, sweep, serve_gain: false };
         let exact = NoiseModel::Exact;
         [
             // What `serve` does by default: the default detector with exact
             // noise, a fixed rectangular gate (UndGateRise/Fall 0), the
             // scene's analyzer (none here), Mono16.
             ("serve default: rect, fixed, exact noise, Mono16", BenchCase { format: PixelFormat::Mono16, ..rect(true, exact, false) }),
+            // The same on a cube as bright as the default scene's (see BRIGHT_PEAK_J).
+            ("same, bright cube, gain chosen as serve does", BenchCase { format: PixelFormat::Mono16, serve_gain: true, ..rect(true, exact, false) }),
             ("rect, fixed gate, no noise", rect(false, exact, false)),
             ("rect, swept gate, no noise", rect(false, exact, true)),
             ("rect, swept gate, exact noise", rect(true, exact, true)),
@@ -170,7 +192,9 @@ pub fn run_cli(json: bool) -> serde_json::Value {
     }
     for (pixels, frames) in [(128usize, 3000usize), (256, 1000)] {
         let mut b = Bench::new(pixels, bins);
+        let mut bright = Bench::with_peak(pixels, bins, BRIGHT_PEAK_J);
         for (name, case) in cases(frames) {
+            let b = if case.serve_gain { &mut bright } else { &mut b };
             let t = b.run(&case);
             if !json {
                 println!(
@@ -230,7 +254,7 @@ mod profile {
         let mut b = Bench::new(128, 160);
         let only = std::env::var("PROFILE_CASE").unwrap_or_default();
         let frames = |n: usize| std::env::var("PROFILE_FRAMES").map_or(n, |f| f.parse().expect("PROFILE_FRAMES: a count"));
-        let rect = |noise, noise_model, sweep| BenchCase { frames: frames(5000), format: PixelFormat::Mono12, noise, noise_model, ramp_ps: 0, analyzer: false, sweep };
+        let rect = |noise, noise_model, sweep| BenchCase { frames: frames(5000), format: PixelFormat::Mono12, noise, noise_model, ramp_ps: 0, analyzer: false, sweep, serve_gain: false };
         let exact = NoiseModel::Exact;
         for (name, case) in [
             ("rect fixed nonoise", rect(false, exact, false)),

@@ -168,16 +168,29 @@ fn poisson<V: Lanes>(v: V, t: &Tables, mu: V::F, real: u32, lanes: &mut LaneRng<
         }
     }
     if large_bits != 0 {
-        let (bu, bv) = (lanes.next(v), lanes.next(v));
-        let (k, ok) = ptrs_lanes(v, t, mu, bu, bv, large_bits);
-        n = v.select(small, n, k);
-        let failed = !v.bits(ok) & large_bits;
-        if failed != 0 {
-            n = v.load(&finish_large(store_f(v, n), store_f(v, mu), failed, rng));
+        // Rejected lanes draw new candidates in lanes (PTRS rejects ≈ 10 %
+        // of them, too many for scalar restarts); the few still rejected
+        // after PTRS_LANE_TRIES finish in scalar code.
+        let consts = PtrsConsts::new(v, mu);
+        let mut done = small;
+        let mut pending = large_bits;
+        for _ in 0..PTRS_LANE_TRIES {
+            let (bu, bv) = (lanes.next(v), lanes.next(v));
+            let (k, ok) = ptrs_lanes(v, t, &consts, mu, bu, bv, pending);
+            n = v.select(v.and_not(ok, done), k, n);
+            done = v.or(done, ok);
+            pending = !v.bits(done) & large_bits;
+            if pending == 0 {
+                return n;
+            }
         }
+        n = v.load(&finish_large(store_f(v, n), store_f(v, mu), pending, rng));
     }
     n
 }
+
+/// Vector candidates PTRS draws for a lane before the scalar code takes over.
+const PTRS_LANE_TRIES: usize = 3;
 
 /// The fine table in lanes (see `poisson_table` for the bits), for means
 /// `mu < 10`: the count and whether the draw's bits alone decided it.
@@ -249,21 +262,37 @@ fn ln_factorial_lanes<V: Lanes>(v: V, table: &[f64; 256], k: V::F, lanes: u32) -
     v.select(in_table, table, stirling)
 }
 
-/// Stage 2 in lanes: PTRS (Hörmann 1993, "The transformed rejection method
-/// for generating Poisson random variables", constants as in his paper and
-/// in `RowRng::poisson`): the candidate and whether it was accepted; `lanes`
-/// marks the lanes that count.
+/// The per-mean constants of PTRS (Hörmann 1993, "The transformed
+/// rejection method for generating Poisson random variables", constants as
+/// in his paper and in `RowRng::poisson`), computed once per vector and
+/// shared by its candidates.
+struct PtrsConsts<V: Lanes> {
+    b: V::F,
+    a: V::F,
+    vr: V::F,
+}
+
+impl<V: Lanes> PtrsConsts<V> {
+    #[inline(always)]
+    fn new(v: V, mu: V::F) -> Self {
+        let slam = v.sqrt(mu);
+        let b = v.add(v.splat(0.931), v.mul(v.splat(2.53), slam));
+        let a = v.add(v.splat(-0.059), v.mul(v.splat(0.02483), b));
+        let vr = v.sub(v.splat(0.9277), v.div(v.splat(3.6224), v.sub(b, v.splat(2.0))));
+        PtrsConsts { b, a, vr }
+    }
+}
+
+/// Stage 2 in lanes: one PTRS candidate and whether it was accepted;
+/// `lanes` marks the lanes that count.
 #[inline(always)]
-fn ptrs_lanes<V: Lanes>(v: V, t: &Tables, mu: V::F, bu: V::U, bv: V::U, lanes: u32) -> (V::F, V::M) {
-    let slam = v.sqrt(mu);
-    let b = v.add(v.splat(0.931), v.mul(v.splat(2.53), slam));
-    let a = v.add(v.splat(-0.059), v.mul(v.splat(0.02483), b));
-    let vr = v.sub(v.splat(0.9277), v.div(v.splat(3.6224), v.sub(b, v.splat(2.0))));
+fn ptrs_lanes<V: Lanes>(v: V, t: &Tables, p: &PtrsConsts<V>, mu: V::F, bu: V::U, bv: V::U, lanes: u32) -> (V::F, V::M) {
+    let (a, b) = (p.a, p.b);
     let u = v.sub(v.unit_open(bu), v.splat(0.5));
     let vv = v.unit_open(bv);
     let us = v.sub(v.splat(0.5), v.abs(u));
     let k = v.floor(v.add(v.add(v.mul(v.add(v.div(v.mul(v.splat(2.0), a), us), b), u), mu), v.splat(0.43)));
-    let squeeze = v.and(v.le(v.splat(0.07), us), v.le(vv, vr));
+    let squeeze = v.and(v.le(v.splat(0.07), us), v.le(vv, p.vr));
     if v.bits(squeeze) & lanes == lanes {
         return (k, squeeze);
     }
@@ -324,9 +353,14 @@ fn gain<V: Lanes>(v: V, p: &ChainParams, t: &Tables, n: V::F, real: u32, lanes: 
     let u = v.unit_open(bu);
     let x2 = v.mul(x, x);
     let candidate = v.and(v.and(inside, v.le(one, shape)), v.lt(v.splat(0.0), t));
-    let squeeze = v.lt(u, v.sub(one, v.mul(v.mul(v.splat(0.0331), x2), x2)));
-    let mut ok = v.and(candidate, squeeze);
-    if v.bits(v.and_not(candidate, squeeze)) & lit_bits != 0 {
+    let x4 = v.mul(x2, x2);
+    let squeeze = v.lt(u, v.sub(one, v.mul(v.splat(0.0331), x4)));
+    // A squeeze that tightens as the shape grows (derivation in the
+    // comment of `TIGHT_SQUEEZE_SLACK`): accept when t ≥ ½ and
+    // u − 1 < −k c² x⁴ − slack · x², k = 1/12 for t ≥ 1, 1/6 below.
+    let tight = tight_squeeze(v, c, t, x2, x4, u);
+    let mut ok = v.and(candidate, v.or(squeeze, tight));
+    if v.bits(v.and_not(candidate, ok)) & lit_bits != 0 {
         // B = x²/2 + d(1 − v + ln v); ln u ≤ u − 1 < B accepts.
         let bound = v.add(v.mul(v.splat(0.5), x2), v.mul(d, v.add(v.sub(one, cube), ln(v, cube))));
         ok = v.or(ok, v.and(candidate, v.lt(v.sub(u, one), bound)));
@@ -337,6 +371,29 @@ fn gain<V: Lanes>(v: V, p: &ChainParams, t: &Tables, n: V::F, real: u32, lanes: 
         return v.load(&finish_gain(p, store_f(v, charge), store_f(v, shape), store_u(v, bz), store_u(v, bu), failed, rng));
     }
     charge
+}
+
+/// The second squeeze of the gamma stage. Marsaglia & Tsang (2000, eq. 2
+/// and their acceptance test) accept x when ln u < f(x) = x²/2 + d(1 − v +
+/// ln v), v = t³, t = 1 + cx, c = 1/√(9d). With s = t − 1, Taylor's bounds
+/// ln(1 + s) ≥ s − s²/2 + s³/3 − s⁴/4 (s ≥ 0) and ≥ s − s²/2 + s³/3 −
+/// s⁴/(4t) (−1 < s < 0, from the geometric bound of the series' tail) give
+/// 1 − v + ln v ≥ −9s²/2 − 3s⁴/(4·min(1, t)); the s² term cancels x²/2
+/// because 9dc² = 1, so f(x) ≥ −(3/4)·d·c⁴x⁴/min(1, t) = −c²x⁴/(12·min(1, t)),
+/// i.e. ≥ −c²x⁴/12 for t ≥ 1 and ≥ −c²x⁴/6 for ½ ≤ t < 1. Since ln u ≤ u − 1,
+/// u − 1 below that bound accepts. The slack covers the rounding of
+/// 9dc² − 1 (a few ulp, times x²/2), so the squeeze never accepts what the
+/// exact test would reject. Failing it costs ≈ c²/2 of the draws (MT's own
+/// squeeze: ≈ 10 % whatever the shape).
+const TIGHT_SQUEEZE_SLACK: f64 = 1e-15;
+
+/// The squeeze of [`TIGHT_SQUEEZE_SLACK`]: true where it accepts.
+#[inline(always)]
+fn tight_squeeze<V: Lanes>(v: V, c: V::F, t: V::F, x2: V::F, x4: V::F, u: V::F) -> V::M {
+    let one = v.splat(1.0);
+    let k = v.select(v.le(one, t), v.splat(1.0 / 12.0), v.splat(1.0 / 6.0));
+    let bound = v.add(v.mul(v.mul(k, v.mul(c, c)), x4), v.mul(v.splat(TIGHT_SQUEEZE_SLACK), x2));
+    v.and(v.le(v.splat(0.5), t), v.lt(v.sub(u, one), v.sub(v.splat(0.0), bound)))
 }
 
 #[cold]
@@ -459,7 +516,7 @@ mod tests {
         use crate::sensor::poisson_table::tests::chi_square_z;
         let p = counter();
         let w = 1001;
-        for &mu in &[0.37f64, 2.71, 9.99, 37.3, 150.7, 411.5] {
+        for &mu in &[0.37f64, 2.71, 9.99, 37.3, 150.7, 411.5, 3000.5] {
             let e = vec![mu; w];
             let mut out = vec![0.0; w];
             let top = (mu + 12.0 * mu.sqrt() + 20.0) as usize;
@@ -484,9 +541,39 @@ mod tests {
     }
 
     #[test]
+    fn tight_gamma_squeeze_accepts_only_what_the_exact_test_accepts() {
+        // Marsaglia–Tsang candidates at shapes from 1 to 10⁶: wherever the
+        // squeeze accepts, ln u < f(x) must hold (the squeeze is a bound,
+        // not an approximation), and it must accept most candidates.
+        let mut r = RowRng::new(21, 0, 0);
+        for &shape in &[1.0f64, 1.667, 3.3, 10.0, 83.0, 1e3, 5e4, 1e6] {
+            let d = shape - 1.0 / 3.0;
+            let c = 1.0 / (9.0 * d).sqrt();
+            let (mut accepted, n) = (0usize, 200_000);
+            for _ in 0..n {
+                let x = r.normal();
+                let u = r.uniform_open();
+                let t = 1.0 + c * x;
+                let x2 = x * x;
+                if Portable.bits(tight_squeeze(Portable, [c; LANES], [t; LANES], [x2; LANES], [x2 * x2; LANES], [u; LANES])) & 1 == 0 {
+                    continue;
+                }
+                accepted += 1;
+                let cube = t * t * t;
+                assert!(u.ln() < 0.5 * x2 + d * (1.0 - cube + cube.ln()), "shape {shape}: x {x}, u {u} accepted by the squeeze, rejected by the exact test");
+            }
+            let want = 1.0 - 2.0 * c * c;
+            assert!(accepted as f64 > want * n as f64, "shape {shape}: the squeeze accepts {accepted} of {n}");
+        }
+    }
+
+    #[test]
     fn backends_give_identical_rows() {
         let w = 203;
-        let e = energies(w);
+        let mut e = energies(w);
+        // And means of 256 to 10⁶ (PTRS and its retries in lanes).
+        e.extend((0..w).map(|i| 256.0 * 1.07f64.powi(i as i32 % 120)));
+        let w = e.len();
         for (frame, p) in [(0u64, params()), (1, ChainParams { read_noise_e: 0.0, ..params() }), (2, ChainParams { shape_per_e: 2.0, gamma_scale: 100.0, ..params() })] {
             let (mut a, mut b) = (vec![0.0; w], vec![0.0; w]);
             exact_row(&p, &e, &mut a, 9, frame, 4);
