@@ -15,11 +15,12 @@
 //!    μ = 8, two above.
 //! 2. **Poisson, μ ≥ 256**: Hörmann's transformed rejection with squeeze
 //!    (PTRS, Hörmann 1993), two draws; the squeeze decides most candidates,
-//!    the exact log test (`lanes::ln`) the others, rejections restart in
-//!    scalar code.
+//!    the exact log test (`lanes::ln`) the others; rejected lanes draw new
+//!    candidates in lanes, up to three times, then in scalar code.
 //! 3. **Gain**, n ≥ 1: Marsaglia & Tsang (2000) for Gamma(n/(F − 1)), a
 //!    ziggurat normal and a uniform per candidate. Their squeeze
-//!    `u < 1 − 0.0331 x⁴` first; then, instead of `ln u < B`, the bounds
+//!    `u < 1 − 0.0331 x⁴` and a tighter one for large shapes
+//!    ([`TIGHT_SQUEEZE_SLACK`]) first; then, instead of `ln u < B`, the bounds
 //!    `ln u ≤ u − 1` (accept when `u − 1 < B`) and, for B ≤ 0, `e^B ≤ 1 + B +
 //!    B²/2` (reject when `u ≥ 1 + B + B²/2`), which leave a band of width
 //!    ≈ B²/2 to the exact scalar test. Normals outside their ziggurat
