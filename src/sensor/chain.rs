@@ -8,15 +8,19 @@
 //! exactly from the same random bits (a rejection sampler is never
 //! restarted on a candidate it has not rejected, so nothing is biased). A
 //! stage draws random numbers only for vectors that hold a pixel it
-//! concerns. Per vector of four pixels:
+//! concerns. A row runs in blocks of 64 pixels: stages 1–2 over the block,
+//! then 3–4, per vector of four pixels:
 //!
 //! 1. **Poisson, μ < 256**: alias tables on a grid of means and the
 //!    superposition of Poisson variables (`poisson_table`), one draw below
 //!    μ = 8, two above.
 //! 2. **Poisson, μ ≥ 256**: Hörmann's transformed rejection with squeeze
 //!    (PTRS, Hörmann 1993), two draws; the squeeze decides most candidates,
-//!    the exact log test (`lanes::ln`) the others; rejected lanes draw new
-//!    candidates in lanes, up to three times, then in scalar code.
+//!    the exact log test (`lanes::ln`) the others. The candidates the squeeze
+//!    leaves open (≈ 1 in 5) wait in a list of the row's block of 64 pixels
+//!    and are tested four at a time, whichever vectors they came from;
+//!    rejected ones draw new candidates there (up to 8 rounds, then scalar
+//!    code).
 //! 3. **Gain**, n ≥ 1: Marsaglia & Tsang (2000) for Gamma(n/(F − 1)), a
 //!    ziggurat normal and a uniform per candidate. Their squeeze
 //!    `u < 1 − 0.0331 x⁴` and a tighter one for large shapes
@@ -93,38 +97,188 @@ struct Tables {
     ln_factorial: &'static [f64; 256],
 }
 
+/// Pixels per block of a row: its stages run block by block, so that the
+/// PTRS candidates that its squeeze leaves open can wait in a stack list
+/// and be tested four at a time (see [`Pending`]).
+const BLOCK: usize = 64;
+
 #[inline(always)]
 fn run<V: Lanes>(v: V, p: &ChainParams, energy: &[f64], out: &mut [f64], words: &[u64; ROW_WORDS]) {
     assert_eq!(energy.len(), out.len(), "one count per energy");
     let mut lanes = LaneRng::new(v, words[..16].try_into().expect("16 lane words"));
     let mut rng = RowRng::from_words(words);
     let t = Tables { poisson: poisson_table::tables(), ziggurat_x: &ziggurat().x, ln_factorial: ln_factorial_table() };
-    let mut e_chunks = energy.chunks_exact(LANES);
-    let mut o_chunks = out.chunks_exact_mut(LANES);
-    for (e, o) in (&mut e_chunks).zip(&mut o_chunks) {
-        let counts = pixels(v, p, &t, v.load(e.try_into().expect("four lanes")), 0xf, &mut lanes, &mut rng);
-        v.store(counts, o.try_into().expect("four lanes"));
-    }
-    let (e, o) = (e_chunks.remainder(), o_chunks.into_remainder());
-    if !e.is_empty() {
-        let mut q = [0.0; LANES];
-        q[..e.len()].copy_from_slice(e);
-        v.store(pixels(v, p, &t, v.load(&q), (1 << e.len()) - 1, &mut lanes, &mut rng), &mut q);
-        o.copy_from_slice(&q[..e.len()]);
+    for (e, o) in energy.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
+        // Stages 1–2: photoelectrons into `o`, the open PTRS candidates into `pending`.
+        let mut pending = Pending::new();
+        for i in (0..e.len()).step_by(LANES) {
+            let (energy, real) = load_padded(v, &e[i..]);
+            let n = photoelectrons(v, p, &t, energy, real, &mut lanes, &mut rng, &mut pending, i);
+            store_padded(v, n, &mut o[i..]);
+        }
+        pending.resolve(v, &t, o, &mut lanes, &mut rng);
+        // Stages 3–4: gain and read-out, from the photoelectrons in `o`.
+        for i in (0..o.len()).step_by(LANES) {
+            let (n, real) = load_padded(v, &o[i..]);
+            let charge = gain(v, p, &t, n, real, &mut lanes, &mut rng);
+            let counts = read_out(v, p, &t, charge, real, &mut lanes, &mut rng);
+            store_padded(v, counts, &mut o[i..]);
+        }
     }
 }
 
-/// Counts of four pixels from their energies; `real` marks the lanes that
-/// are pixels (the others are padding: computed, never finished in scalar code).
+/// The first four values of `x` (fewer at its end: zeros after them) and
+/// the mask of the lanes that hold values.
 #[inline(always)]
-fn pixels<V: Lanes>(v: V, p: &ChainParams, t: &Tables, energy: V::F, real: u32, lanes: &mut LaneRng<V>, rng: &mut RowRng) -> V::F {
+fn load_padded<V: Lanes>(v: V, x: &[f64]) -> (V::F, u32) {
+    if x.len() >= LANES {
+        return (v.load(x[..LANES].try_into().expect("four lanes")), 0xf);
+    }
+    let mut q = [0.0; LANES];
+    q[..x.len()].copy_from_slice(x);
+    (v.load(&q), (1 << x.len()) - 1)
+}
+
+/// Stores the lanes of `x` that `out` has room for (at most four).
+#[inline(always)]
+fn store_padded<V: Lanes>(v: V, x: V::F, out: &mut [f64]) {
+    if out.len() >= LANES {
+        v.store(x, (&mut out[..LANES]).try_into().expect("four lanes"));
+        return;
+    }
+    let mut q = [0.0; LANES];
+    v.store(x, &mut q);
+    let k = out.len();
+    out.copy_from_slice(&q[..k]);
+}
+
+/// Photoelectrons of four pixels from their energies; `real` marks the
+/// lanes that are pixels (the others are padding: computed, never finished
+/// in scalar code nor left pending). Lanes whose PTRS candidate is still
+/// open go to `pending` (their value here is a placeholder).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn photoelectrons<V: Lanes>(
+    v: V,
+    p: &ChainParams,
+    t: &Tables,
+    energy: V::F,
+    real: u32,
+    lanes: &mut LaneRng<V>,
+    rng: &mut RowRng,
+    pending: &mut Pending,
+    first: usize,
+) -> V::F {
     let m = v.add(v.mul(energy, v.splat(p.pe_per_j)), v.splat(p.dark_e));
     // NaN and negative means give no electrons.
     let zero = v.splat(0.0);
     let mu = v.select(v.lt(zero, m), v.select(v.lt(m, v.splat(MU_CAP)), m, v.splat(MU_CAP)), zero);
-    let n = poisson(v, t, mu, real, lanes, rng);
-    let charge = gain(v, p, t, n, real, lanes, rng);
-    read_out(v, p, t, charge, real, lanes, rng)
+    poisson(v, t, mu, real, lanes, rng, pending, first)
+}
+
+/// PTRS candidates that its squeeze did not decide, of the pixels of one
+/// block: their exact tests and the rejected lanes' new candidates run
+/// four candidates at a time, whichever vectors they came from (a vector
+/// of four pixels has an open candidate about half of the time, a pixel
+/// about one time in five).
+struct Pending {
+    len: usize,
+    /// Pixel index in the block.
+    at: [usize; BLOCK],
+    mu: [f64; BLOCK],
+    k: [f64; BLOCK],
+    us: [f64; BLOCK],
+    vv: [f64; BLOCK],
+}
+
+/// Rounds of new candidates in lanes before the scalar code finishes a pixel.
+const PTRS_LANE_ROUNDS: usize = 8;
+
+impl Pending {
+    #[inline(always)]
+    fn new() -> Self {
+        Pending { len: 0, at: [0; BLOCK], mu: [0.0; BLOCK], k: [0.0; BLOCK], us: [0.0; BLOCK], vv: [0.0; BLOCK] }
+    }
+
+    /// Adds the lanes of `open` (first pixel of the vector: `first`).
+    #[inline(always)]
+    fn push<V: Lanes>(&mut self, v: V, open: u32, first: usize, mu: V::F, c: &PtrsCandidate<V>) {
+        let (mu, k, us, vv) = (store_f(v, mu), store_f(v, c.k), store_f(v, c.us), store_f(v, c.vv));
+        let mut open = open;
+        while open != 0 {
+            let l = open.trailing_zeros() as usize;
+            let j = self.len;
+            self.at[j] = first + l;
+            (self.mu[j], self.k[j], self.us[j], self.vv[j]) = (mu[l], k[l], us[l], vv[l]);
+            self.len += 1;
+            open &= open - 1;
+        }
+    }
+
+    /// Decides every pending candidate, writing the accepted counts into
+    /// `n` (the block's photoelectrons): exact tests four at a time, new
+    /// candidates for the rejected ones (kept, in order, at the front of
+    /// the list when their squeeze does not decide them either).
+    #[inline(always)]
+    fn resolve<V: Lanes>(&mut self, v: V, t: &Tables, n: &mut [f64], lanes: &mut LaneRng<V>, rng: &mut RowRng) {
+        for _ in 0..PTRS_LANE_ROUNDS {
+            if self.len == 0 {
+                return;
+            }
+            let mut kept = 0;
+            for i in (0..self.len).step_by(LANES) {
+                let real = if self.len - i >= LANES { 0xf } else { (1u32 << (self.len - i)) - 1 };
+                // Padding lanes repeat the first candidate of the group.
+                let lane = |x: &[f64; BLOCK]| -> [f64; LANES] { std::array::from_fn(|l| x[if real >> l & 1 == 1 { i + l } else { i }]) };
+                let mu = v.load(&lane(&self.mu));
+                let consts = PtrsConsts::new(v, mu);
+                let old = PtrsCandidate { k: v.load(&lane(&self.k)), us: v.load(&lane(&self.us)), vv: v.load(&lane(&self.vv)), squeeze: v.lt(mu, v.splat(0.0)) };
+                let accepted = v.bits(ptrs_exact(v, t, &consts, mu, &old, real)) & real;
+                let rejected = !accepted & real;
+                let new = if rejected != 0 {
+                    let (bu, bv) = (lanes.next(v), lanes.next(v));
+                    Some(ptrs_candidate(v, &consts, mu, bu, bv))
+                } else {
+                    None
+                };
+                let (ko, kn) = (store_f(v, old.k), new.as_ref().map(|c| store_f(v, c.k)));
+                let new_open = new.as_ref().map_or(0, |c| !v.bits(c.squeeze) & rejected);
+                let (nus, nvv) = match &new {
+                    Some(c) => (store_f(v, c.us), store_f(v, c.vv)),
+                    None => ([0.0; LANES], [0.0; LANES]),
+                };
+                for l in 0..LANES {
+                    if real >> l & 1 == 0 {
+                        continue;
+                    }
+                    let at = self.at[i + l];
+                    if accepted >> l & 1 == 1 {
+                        n[at] = ko[l];
+                    } else if new_open >> l & 1 == 0 {
+                        n[at] = kn.expect("a new candidate for a rejected lane")[l];
+                    } else {
+                        // `kept ≤ i + l`: the front of the list is free.
+                        let mu = self.mu[i + l];
+                        self.at[kept] = at;
+                        (self.mu[kept], self.k[kept], self.us[kept], self.vv[kept]) = (mu, kn.expect("a new candidate")[l], nus[l], nvv[l]);
+                        kept += 1;
+                    }
+                }
+            }
+            self.len = kept;
+        }
+        finish_pending(self, n, rng);
+    }
+}
+
+/// Candidates still open after [`PTRS_LANE_ROUNDS`] rounds: new draws in scalar code.
+#[cold]
+#[inline(never)]
+fn finish_pending(p: &mut Pending, n: &mut [f64], rng: &mut RowRng) {
+    for j in 0..p.len {
+        n[p.at[j]] = rng.poisson(p.mu[j]);
+    }
+    p.len = 0;
 }
 
 #[inline(always)]
@@ -143,7 +297,8 @@ fn store_f<V: Lanes>(v: V, x: V::F) -> [f64; LANES] {
 
 /// Stages 1 and 2: photoelectrons of means `mu`.
 #[inline(always)]
-fn poisson<V: Lanes>(v: V, t: &Tables, mu: V::F, real: u32, lanes: &mut LaneRng<V>, rng: &mut RowRng) -> V::F {
+#[allow(clippy::too_many_arguments)]
+fn poisson<V: Lanes>(v: V, t: &Tables, mu: V::F, real: u32, lanes: &mut LaneRng<V>, rng: &mut RowRng, pending: &mut Pending, first: usize) -> V::F {
     let small = v.lt(mu, v.splat(TABLE_MU_MAX));
     let small_bits = v.bits(small) & real;
     let large_bits = !v.bits(small) & real;
@@ -169,29 +324,19 @@ fn poisson<V: Lanes>(v: V, t: &Tables, mu: V::F, real: u32, lanes: &mut LaneRng<
         }
     }
     if large_bits != 0 {
-        // Rejected lanes draw new candidates in lanes (PTRS rejects ≈ 10 %
-        // of them, too many for scalar restarts); the few still rejected
-        // after PTRS_LANE_TRIES finish in scalar code.
+        // A candidate the squeeze leaves open waits in `pending`, to be
+        // tested with open candidates of other vectors.
         let consts = PtrsConsts::new(v, mu);
-        let mut done = small;
-        let mut pending = large_bits;
-        for _ in 0..PTRS_LANE_TRIES {
-            let (bu, bv) = (lanes.next(v), lanes.next(v));
-            let (k, ok) = ptrs_lanes(v, t, &consts, mu, bu, bv, pending);
-            n = v.select(v.and_not(ok, done), k, n);
-            done = v.or(done, ok);
-            pending = !v.bits(done) & large_bits;
-            if pending == 0 {
-                return n;
-            }
+        let (bu, bv) = (lanes.next(v), lanes.next(v));
+        let c = ptrs_candidate(v, &consts, mu, bu, bv);
+        n = v.select(small, n, c.k);
+        let open = !v.bits(c.squeeze) & large_bits;
+        if open != 0 {
+            pending.push(v, open, first, mu, &c);
         }
-        n = v.load(&finish_large(store_f(v, n), store_f(v, mu), pending, rng));
     }
     n
 }
-
-/// Vector candidates PTRS draws for a lane before the scalar code takes over.
-const PTRS_LANE_TRIES: usize = 3;
 
 /// The fine table in lanes (see `poisson_table` for the bits), for means
 /// `mu < 10`: the count and whether the draw's bits alone decided it.
@@ -284,40 +429,39 @@ impl<V: Lanes> PtrsConsts<V> {
     }
 }
 
-/// Stage 2 in lanes: one PTRS candidate and whether it was accepted;
-/// `lanes` marks the lanes that count.
+/// One PTRS candidate in lanes, with what its exact test needs.
+struct PtrsCandidate<V: Lanes> {
+    k: V::F,
+    us: V::F,
+    vv: V::F,
+    /// Accepted by the squeeze.
+    squeeze: V::M,
+}
+
+/// Stage 2 in lanes: a PTRS candidate from the draws `bu`, `bv`.
 #[inline(always)]
-fn ptrs_lanes<V: Lanes>(v: V, t: &Tables, p: &PtrsConsts<V>, mu: V::F, bu: V::U, bv: V::U, lanes: u32) -> (V::F, V::M) {
+fn ptrs_candidate<V: Lanes>(v: V, p: &PtrsConsts<V>, mu: V::F, bu: V::U, bv: V::U) -> PtrsCandidate<V> {
     let (a, b) = (p.a, p.b);
     let u = v.sub(v.unit_open(bu), v.splat(0.5));
     let vv = v.unit_open(bv);
     let us = v.sub(v.splat(0.5), v.abs(u));
     let k = v.floor(v.add(v.add(v.mul(v.add(v.div(v.mul(v.splat(2.0), a), us), b), u), mu), v.splat(0.43)));
     let squeeze = v.and(v.le(v.splat(0.07), us), v.le(vv, p.vr));
-    if v.bits(squeeze) & lanes == lanes {
-        return (k, squeeze);
-    }
-    // The exact test: ln(v · α⁻¹ / (a/us² + b)) ≤ −μ + k ln μ − ln k!.
+    PtrsCandidate { k, us, vv, squeeze }
+}
+
+/// PTRS's exact test of candidates the squeeze did not accept: ln(v · α⁻¹ /
+/// (a/us² + b)) ≤ −μ + k ln μ − ln k!; `lanes` marks the lanes that count.
+#[inline(always)]
+fn ptrs_exact<V: Lanes>(v: V, t: &Tables, p: &PtrsConsts<V>, mu: V::F, c: &PtrsCandidate<V>, lanes: u32) -> V::M {
+    let (a, b, k, us, vv) = (p.a, p.b, c.k, c.us, c.vv);
     let k_ok = v.le(v.splat(0.0), k);
     let quick_reject = v.and(v.lt(us, v.splat(0.013)), v.lt(us, vv));
     let kc = v.select(k_ok, k, v.splat(0.0));
     let inv_alpha = v.add(v.splat(1.1239), v.div(v.splat(1.1328), v.sub(b, v.splat(3.4))));
     let lhs = ln(v, v.div(v.mul(vv, inv_alpha), v.add(v.div(a, v.mul(us, us)), b)));
-    let rhs = v.sub(v.sub(v.mul(kc, ln(v, mu)), mu), ln_factorial_lanes(v, t.ln_factorial, kc, lanes & !v.bits(squeeze)));
-    let exact = v.and_not(v.and(k_ok, v.le(lhs, rhs)), quick_reject);
-    (k, v.or(squeeze, exact))
-}
-
-/// Lanes PTRS rejected: new candidates in scalar code.
-#[cold]
-#[inline(never)]
-fn finish_large(mut n: [f64; LANES], mu: [f64; LANES], mut failed: u32, rng: &mut RowRng) -> [f64; LANES] {
-    while failed != 0 {
-        let l = failed.trailing_zeros() as usize;
-        n[l] = rng.poisson(mu[l]);
-        failed &= failed - 1;
-    }
-    n
+    let rhs = v.sub(v.sub(v.mul(kc, ln(v, mu)), mu), ln_factorial_lanes(v, t.ln_factorial, kc, lanes));
+    v.or(c.squeeze, v.and_not(v.and(k_ok, v.le(lhs, rhs)), quick_reject))
 }
 
 /// The ziggurat's fast path in lanes (as `RowRng::normal_from`): the
