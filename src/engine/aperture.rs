@@ -19,7 +19,7 @@
 
 use super::camera::CameraModel;
 use super::geometry::orthonormal_basis;
-use super::phase_lut::PhaseLut;
+use super::phase_lut::{PhaseLut, Pole};
 use super::source::Uniform;
 use super::stratify::{concentric_disk, Stratum};
 use glam::DVec3;
@@ -28,8 +28,16 @@ use std::f64::consts::{PI, TAU};
 /// Slices of the paper's aperture sampling.
 pub const SLICES: usize = 24;
 /// Relative widening of each slice's elevation range so that the slice
-/// covers the aperture between its sampled edges.
+/// covers the aperture between its sampled edges: a far bound θ becomes
+/// (1 + m)θ, a near one (1 − m)θ.
 const THETA_MARGIN: f64 = 0.03;
+/// The same widening applied to x = 1 − cos θ = 2 sin²(θ/2), where bounds
+/// are kept: (1 ± m)²x. It is never narrower than the widening in θ, since
+/// sin(cu) ≤ c sin u for c ≥ 1 (cu ≤ π; beyond, (1 + m)θ is capped at π and
+/// x at 2) and sin(cu) ≥ c sin u for c ≤ 1; `margins_in_x_contain_those_in_theta`
+/// checks it.
+const FAR_WIDEN: f64 = (1.0 + THETA_MARGIN) * (1.0 + THETA_MARGIN);
+const NEAR_NARROW: f64 = (1.0 - THETA_MARGIN) * (1.0 - THETA_MARGIN);
 
 /// A sub-photon's landing point on the aperture.
 #[derive(Debug, Clone, Copy)]
@@ -74,17 +82,47 @@ pub fn area_point(camera: &CameraModel, a: DVec3, (dx, dy): (f64, f64)) -> Optio
     Some(ApertureSample { point: x, direction, distance_m, inv_pdf_sr: area * cos_alpha / (distance_m * distance_m), cos_theta: f64::NAN })
 }
 
+/// How a slice draws its azimuth, starting from its first edge (a unit
+/// vector of the plane across the axis, in (e1, e2) components).
+#[derive(Debug, Clone, Copy)]
+enum Sweep {
+    /// Uniform in angle over a signed turn (rad).
+    Turn(f64),
+    /// A uniform point v of the chord from the first edge to the unit `to`,
+    /// pushed out onto the circle: no trigonometry. Its density per radian
+    /// is |v|²/|sin Δφ|, which varies by less than 1 − cos²(Δφ/2) across the
+    /// slice (0.4 % for 15°, 25 % at the 60° limit), and the slice's weight
+    /// is |sin Δφ|·`scale` = 2 tan(Δφ/2) ≈ Δφ.
+    Chord { to: (f64, f64), scale: f64 },
+}
+
+/// One slice: an azimuth sector about the axis and the C range of its
+/// elevations (from the axis's pole of the table).
+#[derive(Debug, Clone, Copy)]
+struct Slice {
+    from: (f64, f64),
+    sweep: Sweep,
+    c_near: f64,
+    c_far: f64,
+}
+
+const EMPTY_SLICE: Slice = Slice { from: (1.0, 0.0), sweep: Sweep::Turn(0.0), c_near: 0.0, c_far: 0.0 };
+
+/// Chord sweeps are used up to this cosine of the slice's azimuth width
+/// (60°); wider slices, which only arise when B is near the rim, turn.
+const CHORD_MIN_COS: f64 = 0.5;
+
 /// Prepared slices for one interaction (kept on the stack).
 pub struct Slices {
     axis: DVec3,
     e1: DVec3,
     e2: DVec3,
-    /// The axis is the photon direction (true) or its reverse (false, for
-    /// backscatter toward a receiver behind the photon).
-    forward_axis: bool,
-    phi: [(f64, f64); SLICES],
-    theta: [(f64, f64); SLICES],
-    /// Cumulative slice probabilities (eq. 2), the last one is P_total.
+    /// The axis is the photon direction (forward pole) or its reverse
+    /// (backward pole, for backscatter toward a receiver behind the photon);
+    /// elevations about the axis are then the table's x from that pole.
+    pole: Pole,
+    slices: [Slice; SLICES],
+    /// Cumulative slice weights (eq. 2), the last one is P_total.
     cumulative: [f64; SLICES],
     pub pointing_inside: bool,
 }
@@ -96,26 +134,41 @@ impl Slices {
 }
 
 /// The aperture rim at every 7.5°: the paper's 24 rim points E_k (even
-/// indices) and the arc midpoints between them (odd indices). Fixed for a
-/// camera, so computed once.
+/// indices) and the arc midpoints between them (odd indices), as the cosine
+/// and sine of their angle on the rim. Fixed, so computed once.
 #[derive(Debug, Clone)]
 pub struct Rim {
-    points: [DVec3; 2 * SLICES],
+    cos_sin: [(f64, f64); 2 * SLICES],
 }
 
 impl Rim {
-    pub fn new(camera: &CameraModel) -> Self {
-        let mut points = [DVec3::ZERO; 2 * SLICES];
-        for (k, p) in points.iter_mut().enumerate() {
+    pub fn new(_camera: &CameraModel) -> Self {
+        let mut cos_sin = [(0.0, 0.0); 2 * SLICES];
+        for (k, cs) in cos_sin.iter_mut().enumerate() {
             let ang = k as f64 * PI / SLICES as f64;
-            *p = camera.position + (camera.right * ang.cos() + camera.up * ang.sin()) * camera.aperture_radius_m;
+            *cs = (ang.cos(), ang.sin());
         }
-        Self { points }
+        Self { cos_sin }
+    }
+}
+
+/// 1 − cos of the angle off the axis of a vector with axial component `z`
+/// and squared transverse length `rho2`. Written as ρ²/(|w|(|w| + z)) on the
+/// near side so that it keeps its relative precision close to the axis.
+#[inline]
+fn off_axis_x(z: f64, rho2: f64) -> f64 {
+    let len = (rho2 + z * z).sqrt();
+    if z > 0.0 {
+        rho2 / (len * (len + z))
+    } else {
+        1.0 - z / len
     }
 }
 
 /// Builds the 24 slices for a photon at `a` moving along `d`, or `None` when
 /// its line of flight is parallel to the aperture plane (no point B).
+// Inlined into its caller so that the slices are built in place, not copied.
+#[inline]
 pub fn build_slices(camera: &CameraModel, rim: &Rim, lut: &PhaseLut, a: DVec3, d: DVec3) -> Option<Slices> {
     let f = camera.forward;
     let height = (camera.position - a).dot(f);
@@ -124,110 +177,132 @@ pub fn build_slices(camera: &CameraModel, rim: &Rim, lut: &PhaseLut, a: DVec3, d
         return None;
     }
     let forward_axis = df * height > 0.0;
-    let axis = if forward_axis { d } else { -d };
-    let b = a + axis * (height / axis.dot(f));
+    let (axis, pole) = if forward_axis { (d, Pole::Forward) } else { (-d, Pole::Backward) };
+    // Distance from `a` along the axis to B.
+    let to_b = height / axis.dot(f);
+    let b = a + axis * to_b;
     let (e1, e2) = orthonormal_basis(axis);
-    let azimuth = |x: DVec3| {
-        let w = x - a;
-        w.dot(e2).atan2(w.dot(e1))
-    };
-    // Elevations are compared through their cosines (acos is decreasing),
-    // and only the extremes that bound a slice pay for the acos.
-    let elevation_cos = |x: DVec3| ((x - a).normalize().dot(axis)).clamp(-1.0, 1.0);
+    let table = lut.pole(pole);
     let r = camera.aperture_radius_m;
     let ob = b - camera.position;
     let pointing_inside = ob.length_squared() < r * r;
-    let mut phi = [(0.0, 0.0); SLICES];
-    let mut theta = [(0.0, 0.0); SLICES];
+    let mut slices = [EMPTY_SLICE; SLICES];
+    let mut cumulative = [0.0; SLICES];
+    let mut acc = 0.0;
     if pointing_inside {
         // Section 3.1: slices between consecutive 15° rim points E_k, with
         // elevations from 0 (point B) to the farthest of E_k, E_k+1 and the
-        // arc between them.
-        let mut elev_cos = [0.0; 2 * SLICES];
-        for (e, p) in elev_cos.iter_mut().zip(&rim.points) {
-            *e = elevation_cos(*p);
+        // arc between them. A rim point at angle α is c + r(R cos α + U sin α),
+        // so its (axis, e1, e2) components from `a` are two FMAs each.
+        let frame = |v: DVec3| DVec3::new(v.dot(axis), v.dot(e1), v.dot(e2));
+        let centre = frame(camera.position - a);
+        let (along_right, along_up) = (frame(camera.right * r), frame(camera.up * r));
+        let mut x = [0.0; 2 * SLICES];
+        let mut edge = [(0.0, 0.0); SLICES];
+        for (k, &(ca, sa)) in rim.cos_sin.iter().enumerate() {
+            let w = centre + along_right * ca + along_up * sa;
+            let rho2 = w.y * w.y + w.z * w.z;
+            x[k] = off_axis_x(w.x, rho2);
+            if k % 2 == 0 {
+                let inv = 1.0 / rho2.sqrt();
+                edge[k / 2] = (w.y * inv, w.z * inv);
+            }
         }
-        let mut p0 = azimuth(rim.points[0]);
         for k in 0..SLICES {
-            let next = rim.points[(2 * k + 2) % (2 * SLICES)];
-            let p1 = p0 + wrap(azimuth(next) - p0);
-            phi[k] = if p1 >= p0 { (p0, p1) } else { (p1, p0) };
-            let far = elev_cos[2 * k].min(elev_cos[2 * k + 1]).min(elev_cos[(2 * k + 2) % (2 * SLICES)]).acos();
-            theta[k] = (0.0, (far * (1.0 + THETA_MARGIN)).min(PI));
-            p0 = p1;
+            let (from, to) = (edge[k], edge[(k + 1) % SLICES]);
+            // The slice is the shorter turn from E_k to E_k+1 seen from B.
+            let cos = from.0 * to.0 + from.1 * to.1;
+            let sin = from.0 * to.1 - from.1 * to.0;
+            let (sweep, width) = if cos >= CHORD_MIN_COS {
+                let scale = 2.0 / (1.0 + cos);
+                (Sweep::Chord { to, scale }, sin.abs() * scale)
+            } else {
+                let turn = sin.atan2(cos);
+                (Sweep::Turn(turn), turn.abs())
+            };
+            let far = (x[2 * k].max(x[2 * k + 1]).max(x[(2 * k + 2) % (2 * SLICES)]) * FAR_WIDEN).min(2.0);
+            // C is 0 on the axis, where these slices start.
+            let c_far = table.cdf(far);
+            slices[k] = Slice { from, sweep, c_near: 0.0, c_far };
+            acc += width * c_far;
+            cumulative[k] = acc;
         }
     } else {
         // Section 3.2: the aperture's azimuth extent seen from B (bounded by
         // the two tangents from B to the rim), in 24 equal slices; each
         // slice's elevations run from the near chord point D to the far E.
         let dist = ob.length();
-        let half = (r / dist).clamp(-1.0, 1.0).asin();
         let toward = -ob / dist;
         let side = f.cross(toward);
+        // The tangents leave B at asin(r/dist) on either side of `toward`.
+        let (sin_half, cos_half) = (r / dist, ((dist - r) * (dist + r)).max(0.0).sqrt() / dist);
+        let azimuth = |x: DVec3| {
+            let w = x - a;
+            w.dot(e2).atan2(w.dot(e1))
+        };
         // Every point of a ray from B has the same azimuth about the axis, so
         // any point along each tangent will do (and B itself would not).
-        let tangent = |s: f64| b + (toward * half.cos() + side * (s * half.sin())) * dist.max(r);
+        let tangent = |s: f64| b + (toward * cos_half + side * (s * sin_half)) * dist;
         let centre = azimuth(camera.position);
         let t0 = wrap(azimuth(tangent(1.0)) - centre);
         let t1 = wrap(azimuth(tangent(-1.0)) - centre);
         let (lo, hi) = (t0.min(t1), t0.max(t1));
         let pad = 0.01 * (hi - lo) + 1e-9;
         let (lo, width) = (centre + lo - pad, (hi - lo + 2.0 * pad) / SLICES as f64);
-        // Cosines of the chord elevations at the slice edges and middles,
-        // shared between slices (−∞ and 1: no chord there).
-        let mut near_cos = [f64::NEG_INFINITY; 2 * SLICES + 1];
-        let mut far_cos = [1.0f64; 2 * SLICES + 1];
+        // Elevations (as x) of the chord points at the slice edges and
+        // middles, shared between slices (∞ and 0: no chord there).
+        let mut near_x = [f64::INFINITY; 2 * SLICES + 1];
+        let mut far_x = [0.0f64; 2 * SLICES + 1];
         // The probe azimuths lo + j·width/2 by rotation, one sincos for all
         // (the probes only bound the elevations, which carry a margin).
         let (mut s_phi, mut c_phi) = lo.sin_cos();
         let (s_step, c_step) = (0.5 * width).sin_cos();
+        let axis_f = axis.dot(f);
         for j in 0..=2 * SLICES {
+            if j % 2 == 0 && j < 2 * SLICES {
+                slices[j / 2].from = (c_phi, s_phi);
+            }
             let w = e1 * c_phi + e2 * s_phi;
             (c_phi, s_phi) = (c_phi * c_step - s_phi * s_step, s_phi * c_step + c_phi * s_step);
-            if let Some((dn, de)) = chord(camera, b, axis, w) {
-                near_cos[j] = elevation_cos(dn);
-                far_cos[j] = elevation_cos(de);
+            // A chord point B + m·t (t = w + axis·t_axis, w the unit
+            // transverse part) lies at axial distance to_b + m·t_axis from
+            // `a` and transverse distance m.
+            let t_axis = -w.dot(f) / axis_f;
+            if let Some((m0, m1)) = chord(camera, b, w + axis * t_axis) {
+                near_x[j] = off_axis_x(to_b + m0 * t_axis, m0 * m0);
+                far_x[j] = off_axis_x(to_b + m1 * t_axis, m1 * m1);
             }
         }
         // The near chord point is closest to the axis toward the rim point
         // nearest B; its slice must reach down to it, not only to its probes.
         let nearest = camera.position + (-toward) * r;
         let nearest_phi = centre + wrap(azimuth(nearest) - centre);
-        let nearest_cos = elevation_cos(nearest);
-        for k in 0..SLICES {
-            phi[k] = (lo + k as f64 * width, lo + (k + 1) as f64 * width);
-            let mut n_cos = near_cos[2 * k].max(near_cos[2 * k + 1]).max(near_cos[2 * k + 2]);
-            if nearest_phi >= phi[k].0 && nearest_phi <= phi[k].1 {
-                n_cos = n_cos.max(nearest_cos);
+        let w = nearest - a;
+        let nearest_x = off_axis_x(w.dot(axis), w.dot(e1).powi(2) + w.dot(e2).powi(2));
+        for (k, slice) in slices.iter_mut().enumerate() {
+            let (p0, p1) = (lo + k as f64 * width, lo + (k + 1) as f64 * width);
+            let mut n_x = near_x[2 * k].min(near_x[2 * k + 1]).min(near_x[2 * k + 2]);
+            if nearest_phi >= p0 && nearest_phi <= p1 {
+                n_x = n_x.min(nearest_x);
             }
-            let e_cos = far_cos[2 * k].min(far_cos[2 * k + 1]).min(far_cos[2 * k + 2]);
-            if e_cos < 1.0 {
-                let e = e_cos.acos();
-                let n = if n_cos > f64::NEG_INFINITY { n_cos.acos() * (1.0 - THETA_MARGIN) } else { 0.0 };
-                theta[k] = (n, (e * (1.0 + THETA_MARGIN)).min(PI));
+            let e_x = far_x[2 * k].max(far_x[2 * k + 1]).max(far_x[2 * k + 2]);
+            if e_x > 0.0 {
+                let near = if n_x < f64::INFINITY { n_x * NEAR_NARROW } else { 0.0 };
+                let far = (e_x * FAR_WIDEN).min(2.0);
+                if far > near {
+                    slice.c_near = table.cdf(near);
+                    slice.c_far = table.cdf(far);
+                    slice.sweep = Sweep::Turn(width);
+                    acc += width * (slice.c_far - slice.c_near);
+                }
             }
+            cumulative[k] = acc;
         }
-    }
-    let mut cumulative = [0.0; SLICES];
-    let mut acc = 0.0;
-    // C at the axis, where every slice of section 3.1 starts: looked up once.
-    let c_axis = if forward_axis { lut.cdf(0.0) } else { lut.cdf(PI) };
-    for k in 0..SLICES {
-        let (t0, t1) = theta[k];
-        if t1 > t0 {
-            let c = if t0 == 0.0 {
-                if forward_axis { lut.cdf(t1) - c_axis } else { c_axis - lut.cdf(PI - t1) }
-            } else {
-                wedge_c(lut, forward_axis, t0, t1)
-            };
-            acc += (phi[k].1 - phi[k].0) * c;
-        }
-        cumulative[k] = acc;
     }
     if acc <= 0.0 {
         return None;
     }
-    Some(Slices { axis, e1, e2, forward_axis, phi, theta, cumulative, pointing_inside })
+    Some(Slices { axis, e1, e2, pole, slices, cumulative, pointing_inside })
 }
 
 /// Draws a landing point with the slices (three random numbers), or `None`
@@ -236,16 +311,29 @@ pub fn sample_slices(camera: &CameraModel, lut: &PhaseLut, s: &Slices, a: DVec3,
     let total = s.total();
     let pick = rng.uniform() * total;
     let k = s.cumulative.iter().position(|&c| pick < c).unwrap_or(SLICES - 1);
-    let (t0, t1) = s.theta[k];
-    // Elevation from the table, in scattering-angle terms.
-    let (lo_s, hi_s) = if s.forward_axis { (t0, t1) } else { (PI - t1, PI - t0) };
-    let c = lut.cdf(lo_s) + rng.uniform() * (lut.cdf(hi_s) - lut.cdf(lo_s));
-    let theta_s = lut.invert(c);
-    let theta_axis = if s.forward_axis { theta_s } else { PI - theta_s };
-    let (p0, p1) = s.phi[k];
-    let phi = p0 + rng.uniform() * (p1 - p0);
-    let (st, ct) = theta_axis.sin_cos();
-    let direction = s.axis * ct + (s.e1 * phi.cos() + s.e2 * phi.sin()) * st;
+    let slice = &s.slices[k];
+    // Elevation from the table: x = 1 − cos of the angle off the axis.
+    let c = slice.c_near + rng.uniform() * (slice.c_far - slice.c_near);
+    let (x, slope) = lut.pole(s.pole).invert(c);
+    // Azimuth, and the slice's weight times its density per radian there
+    // (1 for a uniform turn).
+    let u = rng.uniform();
+    let (from_1, from_2) = slice.from;
+    let (c1, c2, azimuth_factor) = match slice.sweep {
+        Sweep::Turn(turn) => {
+            let (sn, cs) = (u * turn).sin_cos();
+            (from_1 * cs - from_2 * sn, from_1 * sn + from_2 * cs, 1.0)
+        }
+        Sweep::Chord { to, scale } => {
+            let (v1, v2) = (from_1 + u * (to.0 - from_1), from_2 + u * (to.1 - from_2));
+            let len2 = v1 * v1 + v2 * v2;
+            let inv = 1.0 / len2.sqrt();
+            (v1 * inv, v2 * inv, len2 * scale)
+        }
+    };
+    let ct = 1.0 - x;
+    let st = (x * (2.0 - x)).max(0.0).sqrt();
+    let direction = s.axis * ct + (s.e1 * c1 + s.e2 * c2) * st;
     let approach = direction.dot(camera.forward);
     if approach >= 0.0 {
         return None;
@@ -255,31 +343,20 @@ pub fn sample_slices(camera: &CameraModel, lut: &PhaseLut, s: &Slices, a: DVec3,
     if distance_m <= 0.0 || (point - camera.position).length_squared() > camera.aperture_radius_m.powi(2) {
         return None;
     }
-    // p_Ω = ρ(θ) / (P_total sin θ), ρ the table's dC/dθ.
-    let slope = lut.slope(theta_s);
+    // p_Ω = ρ(x)·g(φ) / P_total, ρ the table's dC/dx (per steradian, as
+    // dΩ = dx dφ) and g the azimuth factor.
     if slope <= 0.0 {
         return None;
     }
-    let inv_pdf_sr = total * theta_s.sin() / slope;
-    let cos_theta = if s.forward_axis { ct } else { -ct };
+    let inv_pdf_sr = total / (slope * azimuth_factor);
+    let cos_theta = if s.pole == Pole::Forward { ct } else { -ct };
     Some(ApertureSample { point, direction, distance_m, inv_pdf_sr, cos_theta })
 }
 
-/// C-range of a wedge of axis elevations [lo, hi].
-fn wedge_c(lut: &PhaseLut, forward_axis: bool, lo: f64, hi: f64) -> f64 {
-    if forward_axis {
-        lut.cdf(hi) - lut.cdf(lo)
-    } else {
-        lut.cdf(PI - lo) - lut.cdf(PI - hi)
-    }
-}
-
-/// Points where the half-plane about `axis` toward unit `w` (⊥ axis) cuts
-/// the aperture rim: the ray from B in that half-plane, intersected with
-/// the circle.
-fn chord(camera: &CameraModel, b: DVec3, axis: DVec3, w: DVec3) -> Option<(DVec3, DVec3)> {
-    let f = camera.forward;
-    let t = w - axis * (w.dot(f) / axis.dot(f));
+/// Parameters m0 ≤ m1 where the ray B + m·t (m ≥ 0) crosses the aperture
+/// rim, with m0 clamped to 0; `t` is the ray's direction in the aperture
+/// plane.
+fn chord(camera: &CameraModel, b: DVec3, t: DVec3) -> Option<(f64, f64)> {
     let o = b - camera.position;
     let (qa, qb, qc) = (t.dot(t), o.dot(t), o.dot(o) - camera.aperture_radius_m.powi(2));
     let disc = qb * qb - qa * qc;
@@ -291,17 +368,19 @@ fn chord(camera: &CameraModel, b: DVec3, axis: DVec3, w: DVec3) -> Option<(DVec3
     if m1 <= 0.0 {
         return None;
     }
-    Some((b + t * m0.max(0.0), b + t * m1))
+    Some((m0.max(0.0), m1))
 }
 
+/// An angle difference of two azimuths in [−π, π], brought into (−π, π].
 fn wrap(x: f64) -> f64 {
-    let mut y = x % TAU;
-    if y > PI {
-        y -= TAU;
-    } else if y <= -PI {
-        y += TAU;
+    debug_assert!(x.abs() <= 3.0 * PI);
+    if x > PI {
+        x - TAU
+    } else if x <= -PI {
+        x + TAU
+    } else {
+        x
     }
-    y
 }
 
 #[cfg(test)]
@@ -400,6 +479,22 @@ mod tests {
         let sigma = ((v_st + v_ind) / n).sqrt();
         assert!((m_st - m_ind).abs() < 4.0 * sigma, "stratified {m_st} vs independent {m_ind} ± {sigma}");
         assert!(v_st < 0.8 * v_ind, "stratified variance {v_st} vs independent {v_ind}");
+    }
+
+    /// The slice bounds widened in x = 1 − cos θ contain those widened in θ
+    /// (the margin the code carried in θ), over the whole range of θ.
+    #[test]
+    fn margins_in_x_contain_those_in_theta() {
+        for i in 1..=100_000 {
+            let theta = PI * i as f64 / 100_000.0;
+            // 1 − cos θ as 2 sin²(θ/2), exact to rounding near θ = 0.
+            let x_of = |t: f64| 2.0 * (0.5 * t).sin().powi(2);
+            let x = x_of(theta);
+            let far_theta = x_of((theta * (1.0 + THETA_MARGIN)).min(PI));
+            let near_theta = x_of(theta * (1.0 - THETA_MARGIN));
+            assert!((x * FAR_WIDEN).min(2.0) >= far_theta * (1.0 - 1e-12), "far bound at θ = {theta}");
+            assert!(x * NEAR_NARROW <= near_theta * (1.0 + 1e-12), "near bound at θ = {theta}");
+        }
     }
 
     /// Random configurations around the receiver: the slices stay unbiased.

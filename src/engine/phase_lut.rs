@@ -1,120 +1,172 @@
-//! The cumulative look-up table of the paper's section 3: C(θ) = ∫₀^θ
-//! F11(θ′) sin θ′ dθ′ (per radian of azimuth), on a grid that is dense near
-//! 0 and π where forward and backward peaks live. With it the probability of
-//! scattering into a wedge θ ∈ [θ1, θ2], φ ∈ [φ1, φ2] is (φ2 − φ1)·(C(θ2) −
-//! C(θ1)) (paper, eq. 2), and θ can be drawn inside the wedge by inverting C.
+//! The cumulative look-up table of the paper's section 3, C = ∫ F11 dΩ per
+//! radian of azimuth, tabulated against x = 1 − cos θ measured from either
+//! pole: from the forward direction (x = 1 − cos θ) or from the backward one
+//! (x = 1 + cos θ). With it the probability of scattering into a wedge
+//! x ∈ [x1, x2], φ ∈ [φ1, φ2] about a pole is (φ2 − φ1)·(C(x2) − C(x1))
+//! (paper, eq. 2), and x can be drawn inside the wedge by inverting C.
 //!
-//! C is piecewise linear between grid nodes; every quantity derived from it
-//! (probabilities, the sampler's density) uses that same piecewise-linear C,
-//! so the sampler's density is known exactly and estimates built on it stay
-//! unbiased whatever the grid.
+//! Working in x rather than θ: since dΩ = dx dφ, a slice bound needs only
+//! the cosine of its elevation (no acos), a drawn direction needs only a
+//! square root (no sin/cos of θ), and the sampler's density per steradian is
+//! the table's slope dC/dx itself (no 1/sin θ).
+//!
+//! C is piecewise linear in x between grid nodes; every quantity derived from
+//! it (probabilities, the sampler's density) uses that same piecewise-linear
+//! C, so the sampler's density is known exactly and estimates built on it
+//! stay unbiased whatever the grid. The grid, x = (i/N)⁴ out to x = 1 and
+//! mirrored beyond, crowds toward both poles where the peaks live, and a
+//! point's segment is found in O(1) from x^¼.
 
 use crate::optics::phase::PhaseFunction;
 use std::f64::consts::PI;
 
-#[derive(Debug, Clone)]
-pub struct PhaseLut {
-    theta: Vec<f64>,
-    cdf: Vec<f64>,
-    /// `start[j]`: the segment holding θ = j·π/INDEX_CELLS, so a lookup is
-    /// O(1) instead of a binary search.
-    start: Vec<u32>,
+/// Which pole x is measured from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pole {
+    /// x = 1 − cos θ, θ the scattering angle.
+    Forward,
+    /// x = 1 + cos θ = 1 − cos(π − θ).
+    Backward,
 }
 
-const INDEX_CELLS: usize = 8192;
+/// One grid node of a pole's table: x, C(x) from the pole, and the slope
+/// dC/dx of the segment that starts there.
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    x: f64,
+    c: f64,
+    slope: f64,
+}
 
-/// Grid nodes; 4096 resolve a 10 µm droplet's 0.5° diffraction lobe.
-const NODES: usize = 4097;
+/// C from one pole: the grid nodes, 0 at x = 0 and the total at x = 2.
+#[derive(Debug, Clone)]
+pub struct PoleTable {
+    nodes: Box<[Node; NODES]>,
+}
+
+#[derive(Debug, Clone)]
+pub struct PhaseLut {
+    forward: PoleTable,
+    backward: PoleTable,
+}
+
+/// Segments on each side of x = 1. θ near the poles goes as x^½, i.e. as
+/// (i/N)², so the first node sits at θ ≈ 3·10⁻⁷ rad; 4096 segments in all
+/// resolve a 10 µm droplet's 0.5° diffraction lobe with ~80 nodes, and the
+/// widest segment (at θ = 90°) spans 2·10⁻³ rad.
+const HALF: usize = 2048;
+const NODES: usize = 2 * HALF + 1;
 /// Sub-steps of Simpson's rule between two nodes.
 const SUBSTEPS: usize = 8;
 
+/// The node coordinate x_i, the same for both poles.
+fn node_x(i: usize) -> f64 {
+    if i <= HALF {
+        (i as f64 / HALF as f64).powi(4)
+    } else {
+        2.0 - ((2 * HALF - i) as f64 / HALF as f64).powi(4)
+    }
+}
+
 impl PhaseLut {
     pub fn new(phase: &dyn PhaseFunction) -> Self {
-        // θ(u) = π (u − sin 2πu / 2π): dθ/du vanishes at both ends, so the
-        // nodes crowd toward 0 and π.
+        // θ of each node from the forward pole, computed from the nearer
+        // pole so that it keeps its precision there: 1 − cos θ = 2 sin²(θ/2).
         let theta: Vec<f64> = (0..NODES)
             .map(|i| {
-                let u = i as f64 / (NODES - 1) as f64;
-                PI * (u - (2.0 * PI * u).sin() / (2.0 * PI))
+                if i <= HALF {
+                    2.0 * (0.5 * node_x(i)).sqrt().asin()
+                } else {
+                    let t = ((2 * HALF - i) as f64 / HALF as f64).powi(4);
+                    PI - 2.0 * (0.5 * t).sqrt().asin()
+                }
             })
             .collect();
         let integrand = |t: f64| phase.matrix(t.cos()).f11 * t.sin();
-        let mut cdf = Vec::with_capacity(NODES);
-        cdf.push(0.0);
-        for w in theta.windows(2) {
-            let (a, b) = (w[0], w[1]);
-            let h = (b - a) / SUBSTEPS as f64;
-            let mut s = integrand(a) + integrand(b);
-            for k in 1..SUBSTEPS {
-                s += integrand(a + k as f64 * h) * if k % 2 == 1 { 4.0 } else { 2.0 };
-            }
-            let last = *cdf.last().expect("seeded");
-            cdf.push(last + s * h / 3.0);
-        }
-        let start = (0..=INDEX_CELLS)
-            .map(|j| {
-                let t = PI * j as f64 / INDEX_CELLS as f64;
-                theta.partition_point(|&x| x <= t).saturating_sub(1).min(NODES - 2) as u32
+        // ∫ F sin θ dθ over each segment, then summed from either end.
+        let pieces: Vec<f64> = theta
+            .windows(2)
+            .map(|w| {
+                let (a, b) = (w[0], w[1]);
+                let h = (b - a) / SUBSTEPS as f64;
+                let mut s = integrand(a) + integrand(b);
+                for k in 1..SUBSTEPS {
+                    s += integrand(a + k as f64 * h) * if k % 2 == 1 { 4.0 } else { 2.0 };
+                }
+                s * h / 3.0
             })
             .collect();
-        Self { theta, cdf, start }
+        let table = |pieces: &mut dyn Iterator<Item = f64>| {
+            let mut nodes = Vec::with_capacity(NODES);
+            let mut c = 0.0;
+            for (i, p) in pieces.enumerate() {
+                let (x0, x1) = (node_x(i), node_x(i + 1));
+                nodes.push(Node { x: x0, c, slope: p / (x1 - x0) });
+                c += p;
+            }
+            nodes.push(Node { x: 2.0, c, slope: 0.0 });
+            PoleTable { nodes: nodes.into_boxed_slice().try_into().expect("NODES nodes") }
+        };
+        let forward = table(&mut pieces.iter().copied());
+        let backward = table(&mut pieces.iter().rev().copied());
+        Self { forward, backward }
     }
 
+    /// The table measured from `pole`.
+    #[inline]
+    pub fn pole(&self, pole: Pole) -> &PoleTable {
+        match pole {
+            Pole::Forward => &self.forward,
+            Pole::Backward => &self.backward,
+        }
+    }
+}
+
+impl PoleTable {
     /// ∫ over the whole sphere of F11, divided by 2π; 1/(2π) when F is normalized.
     pub fn total(&self) -> f64 {
-        *self.cdf.last().expect("non-empty")
+        self.nodes[NODES - 1].c
     }
 
+    /// The segment [x_i, x_i+1) holding x ∈ [0, 2]: x^¼ (or 2 − (2 − x)^¼
+    /// beyond x = 1) times HALF gives it up to rounding, a comparison with
+    /// the nodes settles it.
     #[inline]
-    fn segment(&self, theta: f64) -> usize {
-        let t = theta.clamp(0.0, PI);
-        let cell = ((t / PI) * INDEX_CELLS as f64) as usize;
-        let cell = cell.min(INDEX_CELLS);
-        // The segment lies between this cell's first and the next cell's
-        // first; near 0 and π a cell holds many nodes, so bisect.
-        let lo = self.start[cell] as usize;
-        let hi = self.start[(cell + 1).min(INDEX_CELLS)] as usize;
-        if hi <= lo + 1 {
-            let mut i = lo;
-            while i < NODES - 2 && self.theta[i + 1] <= t {
-                i += 1;
-            }
-            return i;
+    fn segment(&self, x: f64) -> usize {
+        let u = if x <= 1.0 { x.sqrt().sqrt() } else { 2.0 - (2.0 - x).sqrt().sqrt() };
+        let i = ((u * HALF as f64) as usize).min(NODES - 2);
+        if x < self.nodes[i].x {
+            i.saturating_sub(1)
+        } else if i < NODES - 2 && x >= self.nodes[i + 1].x {
+            i + 1
+        } else {
+            i
         }
-        // The last segment in [lo, hi] whose start is ≤ t.
-        (lo + self.theta[lo + 1..=hi].partition_point(|&x| x <= t)).min(NODES - 2)
     }
 
-    /// C(θ), piecewise linear.
-    pub fn cdf(&self, theta: f64) -> f64 {
-        let i = self.segment(theta);
-        let t = theta.clamp(0.0, PI);
-        let f = (t - self.theta[i]) / (self.theta[i + 1] - self.theta[i]);
-        self.cdf[i] + f * (self.cdf[i + 1] - self.cdf[i])
+    /// C(x), piecewise linear; 0 at x = 0.
+    #[inline]
+    pub fn cdf(&self, x: f64) -> f64 {
+        let x = x.clamp(0.0, 2.0);
+        let n = &self.nodes[self.segment(x)];
+        n.c + (x - n.x) * n.slope
     }
 
-    /// dC/dθ of the piecewise-linear C at θ: the density (per radian of θ
-    /// and of φ) with which `invert` draws θ, up to the wedge's normalization.
-    pub fn slope(&self, theta: f64) -> f64 {
-        let i = self.segment(theta);
-        (self.cdf[i + 1] - self.cdf[i]) / (self.theta[i + 1] - self.theta[i])
-    }
-
-    /// θ with C(θ) = c.
-    pub fn invert(&self, c: f64) -> f64 {
+    /// x with C(x) = c, and the slope dC/dx there: the density (per unit x
+    /// and per radian of φ, i.e. per steradian) with which a uniform c draws
+    /// x, up to the wedge's normalization.
+    #[inline]
+    pub fn invert(&self, c: f64) -> (f64, f64) {
         let c = c.clamp(0.0, self.total());
-        let i = match self.cdf.binary_search_by(|x| x.total_cmp(&c)) {
-            Ok(i) => i.min(NODES - 2),
-            Err(i) => i.saturating_sub(1).min(NODES - 2),
-        };
-        // Skip flat segments (F = 0) to the right.
-        let mut i = i;
-        while i < NODES - 2 && self.cdf[i + 1] <= c && self.cdf[i + 1] == self.cdf[i] {
-            i += 1;
+        // The last node with C ≤ c: its segment rises past c, so it is not
+        // flat (F = 0) unless c is the total.
+        let i = self.nodes.partition_point(|n| n.c <= c).saturating_sub(1).min(NODES - 2);
+        let n = &self.nodes[i];
+        if n.slope <= 0.0 {
+            return (n.x, 0.0);
         }
-        let dc = self.cdf[i + 1] - self.cdf[i];
-        let f = if dc > 0.0 { (c - self.cdf[i]) / dc } else { 0.0 };
-        self.theta[i] + f.clamp(0.0, 1.0) * (self.theta[i + 1] - self.theta[i])
+        let x = n.x + (c - n.c) / n.slope;
+        (x.clamp(n.x, self.nodes[i + 1].x), n.slope)
     }
 }
 
@@ -128,11 +180,32 @@ mod tests {
     fn total_is_one_over_two_pi_and_inverse_round_trips() {
         for spec in [PhaseSpec::HenyeyGreenstein { g: 0.95 }, PhaseSpec::Rayleigh { depolarization: 0.0 }, PhaseSpec::Isotropic] {
             let lut = PhaseLut::new(build(&spec).as_ref());
-            assert!((lut.total() * 2.0 * PI - 1.0).abs() < 1e-7, "{spec:?}: {}", lut.total() * 2.0 * PI);
-            for &t in &[1e-4, 0.01, 0.3, 1.5, 3.0, 3.1] {
-                let back = lut.invert(lut.cdf(t));
-                assert!((back - t).abs() < 1e-9, "{spec:?} θ={t}: {back}");
+            for pole in [Pole::Forward, Pole::Backward] {
+                let table = lut.pole(pole);
+                assert!((table.total() * 2.0 * PI - 1.0).abs() < 1e-7, "{spec:?} {pole:?}: {}", table.total() * 2.0 * PI);
+                for &x in &[1e-12, 1e-8, 5e-5, 0.01, 0.3, 1.0, 1.5, 1.99, 2.0 - 1e-9] {
+                    let (back, slope) = table.invert(table.cdf(x));
+                    assert!((back - x).abs() < 1e-12 * x.max(1e-3), "{spec:?} {pole:?} x={x}: {back}");
+                    assert!(slope > 0.0);
+                }
             }
+        }
+    }
+
+    /// The two poles tabulate the same C: C_forward(x) + C_backward(2 − x)
+    /// is the total, and the slope follows F11 (per steradian, over 2π).
+    #[test]
+    fn poles_agree_and_slope_follows_the_phase_function() {
+        let phase = build(&PhaseSpec::HenyeyGreenstein { g: 0.9 });
+        let lut = PhaseLut::new(phase.as_ref());
+        let (forward, backward) = (lut.pole(Pole::Forward), lut.pole(Pole::Backward));
+        let total = forward.total();
+        for &x in &[1e-9, 1e-6, 1e-3, 0.2, 1.0, 1.7, 2.0 - 1e-6] {
+            let sum = forward.cdf(x) + backward.cdf(2.0 - x);
+            assert!((sum - total).abs() < 1e-12 * total, "x={x}: {sum} vs {total}");
+            let (_, slope) = forward.invert(forward.cdf(x));
+            let f11 = phase.matrix(1.0 - x).f11;
+            assert!((slope - f11).abs() < 2e-3 * f11, "x={x}: slope {slope} vs F11 {f11}");
         }
     }
 }
