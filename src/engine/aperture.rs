@@ -208,16 +208,24 @@ pub fn build_slices(camera: &CameraModel, rim: &Rim, lut: &PhaseLut, a: DVec3, d
                 edge[k / 2] = (w.y * inv, w.z * inv);
             }
         }
+        // The sense in which the rim turns about the axis, +1 or −1.
+        let sense = (along_right.y * along_up.z - along_right.z * along_up.y).signum();
         for k in 0..SLICES {
             let (from, to) = (edge[k], edge[(k + 1) % SLICES]);
-            // The slice is the shorter turn from E_k to E_k+1 seen from B.
+            // The slice turns from E_k to E_k+1 in the rim's sense. That is
+            // the shorter turn unless B lies between the chord E_kE_k+1 and
+            // its arc (outside the 24-gon): then the shorter turn would
+            // cover the other slices again and leave the arc's side bare.
             let cos = from.0 * to.0 + from.1 * to.1;
             let sin = from.0 * to.1 - from.1 * to.0;
-            let (sweep, width) = if cos >= CHORD_MIN_COS {
+            let (sweep, width) = if cos >= CHORD_MIN_COS && sin * sense >= 0.0 {
                 let scale = 2.0 / (1.0 + cos);
                 (Sweep::Chord { to, scale }, sin.abs() * scale)
             } else {
-                let turn = sin.atan2(cos);
+                let mut turn = sin.atan2(cos);
+                if turn * sense < 0.0 {
+                    turn += sense * TAU;
+                }
                 (Sweep::Turn(turn), turn.abs())
             };
             let far = (x[2 * k].max(x[2 * k + 1]).max(x[(2 * k + 2) % (2 * SLICES)]) * FAR_WIDEN).min(2.0);
@@ -442,6 +450,10 @@ mod tests {
             (DVec3::new(0.3, 0.0, 20.0), DVec3::new(-0.3, 0.05, -20.0).normalize()),
             (DVec3::new(0.3, 0.0, 20.0), DVec3::new(-0.2, 0.5, -20.0).normalize()),
             (DVec3::new(0.0, 0.0, 30.0), DVec3::new(0.001, 0.0, -1.0).normalize()),
+            // B inside the rim but outside the 24-gon of the E_k, between the
+            // chord E_0E_1 and its arc (2.4 %, 22σ too high before slices
+            // took the rim's sense of turn).
+            (DVec3::new(0.04985 * (PI / 24.0).cos(), 0.04985 * (PI / 24.0).sin(), 0.5), -DVec3::Z),
         ];
         let mut rng = Lcg(3);
         for (a, d) in cases {
