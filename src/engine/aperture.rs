@@ -19,7 +19,7 @@
 
 use super::camera::CameraModel;
 use super::geometry::orthonormal_basis;
-use super::phase_lut::{PhaseLut, Pole};
+use super::phase_lut::{PhaseLut, PoleTable, Pole};
 use super::source::Uniform;
 use super::stratify::{concentric_disk, Stratum};
 use glam::DVec3;
@@ -166,8 +166,9 @@ fn off_axis_x(z: f64, rho2: f64) -> f64 {
 }
 
 /// Builds the 24 slices for a photon at `a` moving along `d`, or `None` when
-/// its line of flight is parallel to the aperture plane (no point B).
-// Inlined into its caller so that the slices are built in place, not copied.
+/// its line of flight is parallel to the aperture plane (no point B) or no
+/// slice carries weight.
+// Inlined into its caller, which saves a copy of the slices.
 #[inline]
 pub fn build_slices(camera: &CameraModel, rim: &Rim, lut: &PhaseLut, a: DVec3, d: DVec3) -> Option<Slices> {
     let f = camera.forward;
@@ -188,129 +189,171 @@ pub fn build_slices(camera: &CameraModel, rim: &Rim, lut: &PhaseLut, a: DVec3, d
     let pointing_inside = ob.length_squared() < r * r;
     let mut slices = [EMPTY_SLICE; SLICES];
     let mut cumulative = [0.0; SLICES];
-    let mut acc = 0.0;
-    if pointing_inside {
-        // Section 3.1: slices between consecutive 15° rim points E_k, with
-        // elevations from 0 (point B) to the farthest of E_k, E_k+1 and the
-        // arc between them. A rim point at angle α is c + r(R cos α + U sin α),
-        // so its (axis, e1, e2) components from `a` are two FMAs each.
-        let frame = |v: DVec3| DVec3::new(v.dot(axis), v.dot(e1), v.dot(e2));
-        let centre = frame(camera.position - a);
-        let (along_right, along_up) = (frame(camera.right * r), frame(camera.up * r));
-        let mut x = [0.0; 2 * SLICES];
-        let mut edge = [(0.0, 0.0); SLICES];
-        for (k, &(ca, sa)) in rim.cos_sin.iter().enumerate() {
-            let w = centre + along_right * ca + along_up * sa;
-            let rho2 = w.y * w.y + w.z * w.z;
-            x[k] = off_axis_x(w.x, rho2);
-            if k % 2 == 0 {
-                let inv = 1.0 / rho2.sqrt();
-                edge[k / 2] = (w.y * inv, w.z * inv);
-            }
-        }
-        // The sense in which the rim turns about the axis, +1 or −1.
-        let sense = (along_right.y * along_up.z - along_right.z * along_up.y).signum();
-        for k in 0..SLICES {
-            let (from, to) = (edge[k], edge[(k + 1) % SLICES]);
-            // The slice turns from E_k to E_k+1 in the rim's sense. That is
-            // the shorter turn unless B lies between the chord E_kE_k+1 and
-            // its arc (outside the 24-gon): then the shorter turn would
-            // cover the other slices again and leave the arc's side bare.
-            let cos = from.0 * to.0 + from.1 * to.1;
-            let sin = from.0 * to.1 - from.1 * to.0;
-            let (sweep, width) = if cos >= CHORD_MIN_COS && sin * sense >= 0.0 {
-                let scale = 2.0 / (1.0 + cos);
-                (Sweep::Chord { to, scale }, sin.abs() * scale)
-            } else {
-                let mut turn = sin.atan2(cos);
-                if turn * sense < 0.0 {
-                    turn += sense * TAU;
-                }
-                (Sweep::Turn(turn), turn.abs())
-            };
-            let far = (x[2 * k].max(x[2 * k + 1]).max(x[(2 * k + 2) % (2 * SLICES)]) * FAR_WIDEN).min(2.0);
-            // C is 0 on the axis, where these slices start.
-            let c_far = table.cdf(far);
-            slices[k] = Slice { from, sweep, c_near: 0.0, c_far };
-            acc += width * c_far;
-            cumulative[k] = acc;
-        }
+    let geometry = Frame { a, axis, e1, e2, b, to_b, table };
+    let acc = if pointing_inside {
+        inside_slices(camera, rim, &geometry, &mut slices, &mut cumulative)
     } else {
-        // Section 3.2: the aperture's azimuth extent seen from B (bounded by
-        // the two tangents from B to the rim), in 24 equal slices; each
-        // slice's elevations run from the near chord point D to the far E.
-        let dist = ob.length();
-        let toward = -ob / dist;
-        let side = f.cross(toward);
-        // The tangents leave B at asin(r/dist) on either side of `toward`.
-        let (sin_half, cos_half) = (r / dist, ((dist - r) * (dist + r)).max(0.0).sqrt() / dist);
-        let azimuth = |x: DVec3| {
-            let w = x - a;
-            w.dot(e2).atan2(w.dot(e1))
+        outside_slices(camera, &geometry, &mut slices, &mut cumulative)
+    };
+    (acc > 0.0).then_some(Slices { axis, e1, e2, pole, slices, cumulative, pointing_inside })
+}
+
+/// What both slice constructions need: the interaction point, the axis and
+/// its transverse basis, B and its distance along the axis, and the table
+/// from the axis's pole.
+struct Frame<'a> {
+    a: DVec3,
+    axis: DVec3,
+    e1: DVec3,
+    e2: DVec3,
+    b: DVec3,
+    to_b: f64,
+    table: &'a PoleTable,
+}
+
+/// Section 3.1 (B inside the aperture): fills the slices and their
+/// cumulative weights, and returns the total.
+fn inside_slices(camera: &CameraModel, rim: &Rim, g: &Frame, slices: &mut [Slice; SLICES], cumulative: &mut [f64; SLICES]) -> f64 {
+    let Frame { a, axis, e1, e2, table, .. } = *g;
+    let r = camera.aperture_radius_m;
+    let mut acc = 0.0;
+    // Section 3.1: slices between consecutive 15° rim points E_k, with
+    // elevations from 0 (point B) to the farthest of E_k, E_k+1 and the
+    // arc between them. A rim point at angle α is c + r(R cos α + U sin α),
+    // so its (axis, e1, e2) components from `a` are two FMAs each.
+    let frame = |v: DVec3| DVec3::new(v.dot(axis), v.dot(e1), v.dot(e2));
+    let centre = frame(camera.position - a);
+    let (along_right, along_up) = (frame(camera.right * r), frame(camera.up * r));
+    let mut x = [0.0; 2 * SLICES];
+    let mut edge = [(0.0, 0.0); SLICES];
+    for (k, &(ca, sa)) in rim.cos_sin.iter().enumerate() {
+        let w = centre + along_right * ca + along_up * sa;
+        let rho2 = w.y * w.y + w.z * w.z;
+        x[k] = off_axis_x(w.x, rho2);
+        if k % 2 == 0 {
+            let inv = 1.0 / rho2.sqrt();
+            edge[k / 2] = (w.y * inv, w.z * inv);
+        }
+    }
+    // The sense in which the rim turns about the axis, +1 or −1.
+    let sense = (along_right.y * along_up.z - along_right.z * along_up.y).signum();
+    for k in 0..SLICES {
+        let (from, to) = (edge[k], edge[(k + 1) % SLICES]);
+        // The slice turns from E_k to E_k+1 in the rim's sense. That is
+        // the shorter turn unless B lies between the chord E_kE_k+1 and
+        // its arc (outside the 24-gon): then the shorter turn would
+        // cover the other slices again and leave the arc's side bare.
+        let cos = from.0 * to.0 + from.1 * to.1;
+        let sin = from.0 * to.1 - from.1 * to.0;
+        let (sweep, width) = if cos >= CHORD_MIN_COS && sin * sense >= 0.0 {
+            let scale = 2.0 / (1.0 + cos);
+            (Sweep::Chord { to, scale }, sin.abs() * scale)
+        } else {
+            let mut turn = sin.atan2(cos);
+            if turn * sense < 0.0 {
+                turn += sense * TAU;
+            }
+            (Sweep::Turn(turn), turn.abs())
         };
-        // Every point of a ray from B has the same azimuth about the axis, so
-        // any point along each tangent will do (and B itself would not).
-        let tangent = |s: f64| b + (toward * cos_half + side * (s * sin_half)) * dist;
-        let centre = azimuth(camera.position);
-        let t0 = wrap(azimuth(tangent(1.0)) - centre);
-        let t1 = wrap(azimuth(tangent(-1.0)) - centre);
-        let (lo, hi) = (t0.min(t1), t0.max(t1));
-        let pad = 0.01 * (hi - lo) + 1e-9;
-        let (lo, width) = (centre + lo - pad, (hi - lo + 2.0 * pad) / SLICES as f64);
-        // Elevations (as x) of the chord points at the slice edges and
-        // middles, shared between slices (∞ and 0: no chord there).
-        let mut near_x = [f64::INFINITY; 2 * SLICES + 1];
-        let mut far_x = [0.0f64; 2 * SLICES + 1];
-        // The probe azimuths lo + j·width/2 by rotation, one sincos for all
-        // (the probes only bound the elevations, which carry a margin).
-        let (mut s_phi, mut c_phi) = lo.sin_cos();
-        let (s_step, c_step) = (0.5 * width).sin_cos();
-        let axis_f = axis.dot(f);
-        for j in 0..=2 * SLICES {
-            if j % 2 == 0 && j < 2 * SLICES {
-                slices[j / 2].from = (c_phi, s_phi);
-            }
-            let w = e1 * c_phi + e2 * s_phi;
-            (c_phi, s_phi) = (c_phi * c_step - s_phi * s_step, s_phi * c_step + c_phi * s_step);
-            // A chord point B + m·t (t = w + axis·t_axis, w the unit
-            // transverse part) lies at axial distance to_b + m·t_axis from
-            // `a` and transverse distance m.
-            let t_axis = -w.dot(f) / axis_f;
-            if let Some((m0, m1)) = chord(camera, b, w + axis * t_axis) {
-                near_x[j] = off_axis_x(to_b + m0 * t_axis, m0 * m0);
-                far_x[j] = off_axis_x(to_b + m1 * t_axis, m1 * m1);
-            }
+        let far = (x[2 * k].max(x[2 * k + 1]).max(x[(2 * k + 2) % (2 * SLICES)]) * FAR_WIDEN).min(2.0);
+        // C is 0 on the axis, where these slices start.
+        let c_far = table.cdf(far);
+        slices[k] = Slice { from, sweep, c_near: 0.0, c_far };
+        acc += width * c_far;
+        cumulative[k] = acc;
+    }
+    acc
+}
+
+/// Section 3.2 (B outside the aperture): fills the slices and their
+/// cumulative weights, and returns the total.
+fn outside_slices(camera: &CameraModel, g: &Frame, slices: &mut [Slice; SLICES], cumulative: &mut [f64; SLICES]) -> f64 {
+    let Frame { a, axis, e1, e2, b, to_b, table } = *g;
+    let (f, r) = (camera.forward, camera.aperture_radius_m);
+    let ob = b - camera.position;
+    let mut acc = 0.0;
+    // Section 3.2: the aperture's azimuth extent seen from B (bounded by
+    // the two tangents from B to the rim), in 24 equal slices; each
+    // slice's elevations run from the near chord point D to the far E.
+    let dist = ob.length();
+    let toward = -ob / dist;
+    let side = f.cross(toward);
+    // The tangents leave B at asin(r/dist) on either side of `toward`.
+    let (sin_half, cos_half) = (r / dist, ((dist - r) * (dist + r)).max(0.0).sqrt() / dist);
+    // Azimuths are measured from the centre's (the centre is off the
+    // axis, which meets the aperture plane only at B). Every point of a
+    // ray from B has the same azimuth about the axis, so any point along
+    // each tangent will do (and B itself would not).
+    let transverse = |v: DVec3| (v.dot(e1), v.dot(e2));
+    let (cx, cy) = transverse(camera.position - a);
+    let norm = cx.hypot(cy);
+    let (ux, uy) = (cx / norm, cy / norm);
+    let azimuth = |x: DVec3| {
+        let (wx, wy) = transverse(x - a);
+        (ux * wy - uy * wx).atan2(ux * wx + uy * wy)
+    };
+    let tangent = |s: f64| b + (toward * cos_half + side * (s * sin_half)) * dist;
+    let (t0, t1) = (azimuth(tangent(1.0)), azimuth(tangent(-1.0)));
+    let (lo, hi) = (t0.min(t1), t0.max(t1));
+    let pad = 0.01 * (hi - lo) + 1e-9;
+    let (lo, width) = (lo - pad, (hi - lo + 2.0 * pad) / SLICES as f64);
+    // Elevations (as x) of the chord points at the slice edges and
+    // middles, shared between slices (∞ and 0: no chord there).
+    let mut near_x = [f64::INFINITY; 2 * SLICES + 1];
+    let mut far_x = [0.0f64; 2 * SLICES + 1];
+    // The probe directions (e1, e2 components) at azimuths lo + j·width/2
+    // by rotation, one sincos for all (the probes only bound the
+    // elevations, which carry a margin).
+    let (s_lo, c_lo) = lo.sin_cos();
+    let (mut c_phi, mut s_phi) = (ux * c_lo - uy * s_lo, uy * c_lo + ux * s_lo);
+    let (s_step, c_step) = (0.5 * width).sin_cos();
+    // A probe w = e1 cos φ + e2 sin φ points along t = w + axis·t_axis
+    // in the aperture plane, t_axis = −(w·f)/(axis·f). A chord point
+    // B + m·t lies at axial distance to_b + m·t_axis from `a` and
+    // transverse distance m, and |B + m·t − c|² = r² is a quadratic in m.
+    let axis_f = axis.dot(f);
+    let (f1, f2) = (e1.dot(f) / axis_f, e2.dot(f) / axis_f);
+    let (o1, o2, o_axis) = (ob.dot(e1), ob.dot(e2), ob.dot(axis));
+    let qc = ob.length_squared() - r * r;
+    for j in 0..=2 * SLICES {
+        if j % 2 == 0 && j < 2 * SLICES {
+            slices[j / 2].from = (c_phi, s_phi);
         }
-        // The near chord point is closest to the axis toward the rim point
-        // nearest B; its slice must reach down to it, not only to its probes.
-        let nearest = camera.position + (-toward) * r;
-        let nearest_phi = centre + wrap(azimuth(nearest) - centre);
-        let w = nearest - a;
-        let nearest_x = off_axis_x(w.dot(axis), w.dot(e1).powi(2) + w.dot(e2).powi(2));
-        for (k, slice) in slices.iter_mut().enumerate() {
-            let (p0, p1) = (lo + k as f64 * width, lo + (k + 1) as f64 * width);
-            let mut n_x = near_x[2 * k].min(near_x[2 * k + 1]).min(near_x[2 * k + 2]);
-            if nearest_phi >= p0 && nearest_phi <= p1 {
-                n_x = n_x.min(nearest_x);
-            }
-            let e_x = far_x[2 * k].max(far_x[2 * k + 1]).max(far_x[2 * k + 2]);
-            if e_x > 0.0 {
-                let near = if n_x < f64::INFINITY { n_x * NEAR_NARROW } else { 0.0 };
-                let far = (e_x * FAR_WIDEN).min(2.0);
-                if far > near {
-                    slice.c_near = table.cdf(near);
-                    slice.c_far = table.cdf(far);
-                    slice.sweep = Sweep::Turn(width);
-                    acc += width * (slice.c_far - slice.c_near);
-                }
-            }
-            cumulative[k] = acc;
+        let t_axis = -(f1 * c_phi + f2 * s_phi);
+        let qa = c_phi * c_phi + s_phi * s_phi + t_axis * t_axis;
+        let qb = o1 * c_phi + o2 * s_phi + o_axis * t_axis;
+        (c_phi, s_phi) = (c_phi * c_step - s_phi * s_step, s_phi * c_step + c_phi * s_step);
+        let disc = qb * qb - qa * qc;
+        if disc < 0.0 {
+            continue;
+        }
+        let root = disc.sqrt();
+        let (m0, m1) = (((-qb - root) / qa).max(0.0), (-qb + root) / qa);
+        if m1 > 0.0 {
+            near_x[j] = off_axis_x(to_b + m0 * t_axis, m0 * m0);
+            far_x[j] = off_axis_x(to_b + m1 * t_axis, m1 * m1);
         }
     }
-    if acc <= 0.0 {
-        return None;
+    // The near chord point is closest to the axis toward the rim point
+    // nearest B; its slice must reach down to it, not only to its probes.
+    // That point lies between B and the centre: at azimuth 0.
+    let w = camera.position - toward * r - a;
+    let nearest_x = off_axis_x(w.dot(axis), w.dot(e1).powi(2) + w.dot(e2).powi(2));
+    for (k, slice) in slices.iter_mut().enumerate() {
+        let (p0, p1) = (lo + k as f64 * width, lo + (k + 1) as f64 * width);
+        let mut n_x = near_x[2 * k].min(near_x[2 * k + 1]).min(near_x[2 * k + 2]);
+        if p0 <= 0.0 && 0.0 <= p1 {
+            n_x = n_x.min(nearest_x);
+        }
+        let e_x = far_x[2 * k].max(far_x[2 * k + 1]).max(far_x[2 * k + 2]);
+        let near = if n_x < f64::INFINITY { n_x * NEAR_NARROW } else { 0.0 };
+        let far = (e_x * FAR_WIDEN).min(2.0);
+        let (c_near, c_far) = if e_x > 0.0 && far > near { (table.cdf(near), table.cdf(far)) } else { (0.0, 0.0) };
+        (slice.sweep, slice.c_near, slice.c_far) = (Sweep::Turn(width), c_near, c_far);
+        acc += width * (c_far - c_near);
+        cumulative[k] = acc;
     }
-    Some(Slices { axis, e1, e2, pole, slices, cumulative, pointing_inside })
+    acc
 }
 
 /// Draws a landing point with the slices (three random numbers), or `None`
@@ -359,36 +402,6 @@ pub fn sample_slices(camera: &CameraModel, lut: &PhaseLut, s: &Slices, a: DVec3,
     let inv_pdf_sr = total / (slope * azimuth_factor);
     let cos_theta = if s.pole == Pole::Forward { ct } else { -ct };
     Some(ApertureSample { point, direction, distance_m, inv_pdf_sr, cos_theta })
-}
-
-/// Parameters m0 ≤ m1 where the ray B + m·t (m ≥ 0) crosses the aperture
-/// rim, with m0 clamped to 0; `t` is the ray's direction in the aperture
-/// plane.
-fn chord(camera: &CameraModel, b: DVec3, t: DVec3) -> Option<(f64, f64)> {
-    let o = b - camera.position;
-    let (qa, qb, qc) = (t.dot(t), o.dot(t), o.dot(o) - camera.aperture_radius_m.powi(2));
-    let disc = qb * qb - qa * qc;
-    if disc < 0.0 || qa == 0.0 {
-        return None;
-    }
-    let root = disc.sqrt();
-    let (m0, m1) = ((-qb - root) / qa, (-qb + root) / qa);
-    if m1 <= 0.0 {
-        return None;
-    }
-    Some((m0.max(0.0), m1))
-}
-
-/// An angle difference of two azimuths in [−π, π], brought into (−π, π].
-fn wrap(x: f64) -> f64 {
-    debug_assert!(x.abs() <= 3.0 * PI);
-    if x > PI {
-        x - TAU
-    } else if x <= -PI {
-        x + TAU
-    } else {
-        x
-    }
 }
 
 #[cfg(test)]

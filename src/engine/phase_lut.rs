@@ -56,6 +56,7 @@ pub struct PhaseLut {
 /// widest segment (at θ = 90°) spans 2·10⁻³ rad.
 const HALF: usize = 2048;
 const NODES: usize = 2 * HALF + 1;
+const TWO_52: f64 = 4_503_599_627_370_496.0;
 /// Sub-steps of Simpson's rule between two nodes.
 const SUBSTEPS: usize = 8;
 
@@ -134,14 +135,17 @@ impl PoleTable {
     #[inline]
     fn segment(&self, x: f64) -> usize {
         let u = if x <= 1.0 { x.sqrt().sqrt() } else { 2.0 - (2.0 - x).sqrt().sqrt() };
-        let i = ((u * HALF as f64) as usize).min(NODES - 2);
-        if x < self.nodes[i].x {
-            i.saturating_sub(1)
-        } else if i < NODES - 2 && x >= self.nodes[i + 1].x {
-            i + 1
-        } else {
-            i
+        // ⌊HALF·u⌋ by rounding HALF·u − ½ to an integer with 2⁵² added (it
+        // lands in the low mantissa bits): cheaper than a saturating cast,
+        // and the nodes correct the guess either way.
+        let mut i = ((((u * HALF as f64 - 0.5).max(0.0) + TWO_52).to_bits() & 0xffff) as usize).min(NODES - 2);
+        while i > 0 && x < self.nodes[i].x {
+            i -= 1;
         }
+        while i < NODES - 2 && x >= self.nodes[i + 1].x {
+            i += 1;
+        }
+        i
     }
 
     /// C(x), piecewise linear; 0 at x = 0.
