@@ -12,10 +12,15 @@
 //!   slices seen from B, the point where the photon's line of flight meets
 //!   the aperture plane. Each slice's probability comes from eq. 2 through
 //!   the cumulative look-up table, one random number picks the slice, a second
-//!   the elevation θ from the table, a third the azimuth φ. Slices are drawn
+//!   the elevation from the table, a third the azimuth. Slices are drawn
 //!   slightly larger than the aperture, and points that fall outside it are
 //!   rejected (weight 0), so the slice approximation costs variance, never
-//!   bias.
+//!   bias. Elevations are handled as x = 1 − cos θ about the axis (the
+//!   table's variable, see `phase_lut`), and the slices between rim points
+//!   draw their azimuth along the chord between the two edges, so building
+//!   and sampling a slice set needs no acos and, but for slices wider than
+//!   60°, no atan2 or sin/cos: the density stays exact because each draw's
+//!   weight uses the density that drew it.
 
 use super::camera::CameraModel;
 use super::geometry::orthonormal_basis;
