@@ -9,7 +9,6 @@
 
 mod common;
 use common::*;
-use undique::engine::result::Tally;
 use undique::engine::RenderResult;
 
 fn fog_and_box(stokes: &str) -> String {
@@ -55,34 +54,15 @@ time_span_ns = 32.0
     )
 }
 
-/// z of the difference of two independent estimates (sums over `n` histories each).
-fn z(a: &Tally, b: &Tally, n: u64) -> f64 {
-    (a.sum - b.sum) / (a.stderr(n).powi(2) + b.stderr(n).powi(2)).sqrt()
-}
-
-/// Cells with at least 30 effective events on both sides, |z| < 4 each and
-/// χ² under its 0.1 % quantile; returns how many were compared.
-fn compare(label: &str, a: &[Tally], b: &[Tally], n: u64) -> usize {
-    let enough = |t: &Tally| t.stderr(n) > 0.0 && (t.sum / t.stderr(n)).powi(2) >= 30.0;
-    let zs: Vec<f64> = a.iter().zip(b).filter(|(x, y)| enough(x) && enough(y)).map(|(x, y)| z(x, y, n)).collect();
-    let k = zs.len() as f64;
-    let chi2: f64 = zs.iter().map(|z| z * z).sum();
-    eprintln!("{label}: {} cells, chi2/dof {:.2}, max |z| {:.2}", zs.len(), chi2 / k, zs.iter().fold(0.0f64, |m, z| m.max(z.abs())));
-    assert!(zs.iter().all(|z| z.abs() < 4.0), "{label}: {zs:?}");
-    let limit = k * (1.0 - 2.0 / (9.0 * k) + 3.09 * (2.0 / (9.0 * k)).sqrt()).powi(3);
-    assert!(chi2 < limit, "{label}: chi2 {chi2:.1} over {k} cells exceeds {limit:.1}");
-    zs.len()
-}
-
 #[test]
 fn natural_light_loop_agrees_with_the_polarized_loop() {
     let n = 3_000_000;
     let natural = run(&scene(&fog_and_box("")), n, 5);
     let polarized = run(&scene(&fog_and_box("stokes = [1.0, 1.0, 0.0, 0.0]")), n, 6);
-    assert!(compare("time bins", &natural.waveform_total, &polarized.waveform_total, n) >= 10);
+    assert!(compare_tallies("time bins", &natural.waveform_total, n, &polarized.waveform_total, n) >= 10);
     let per_order = |r: &RenderResult| r.received_by_order.iter().map(|o| o[0]).collect::<Vec<_>>();
-    assert!(compare("orders", &per_order(&natural), &per_order(&polarized), n) >= 3);
-    compare("received", &natural.received[..1], &polarized.received[..1], n);
+    assert!(compare_tallies("orders", &per_order(&natural), n, &per_order(&polarized), n) >= 3);
+    compare_tallies("received", &natural.received[..1], n, &polarized.received[..1], n);
     // Every photon ends in one class with its whole weight: binomial.
     let classes = |r: &RenderResult| {
         let b = r.budget;

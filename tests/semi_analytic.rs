@@ -50,37 +50,6 @@ fn run_mode(scene: &Scene, mode: Mode, photons: u64, seed: u64) -> (RenderResult
     (r, regions)
 }
 
-/// Effective number of independent events behind an estimate, (mean/σ)².
-fn effective_events(t: &Tally, n: u64) -> f64 {
-    let se = t.stderr(n);
-    if se > 0.0 { (t.sum / se).powi(2) } else { 0.0 }
-}
-
-/// Compares two estimates cell by cell. Cells where either estimate rests
-/// on fewer than 30 effective events are skipped: there the standard error
-/// is itself too uncertain for a normal tolerance (rare large local-estimate
-/// contributions near the receiver make that more common than in direct mode).
-fn compare(label: &str, direct: &[Tally], n_direct: u64, sa: &[Tally], n_sa: u64) -> usize {
-    let mut checked = 0;
-    let mut chi2 = 0.0;
-    for (i, (d, s)) in direct.iter().zip(sa).enumerate() {
-        if effective_events(d, n_direct) < 30.0 || effective_events(s, n_sa) < 30.0 {
-            continue;
-        }
-        let sigma = (d.stderr(n_direct).powi(2) + s.stderr(n_sa).powi(2)).sqrt();
-        let z = (s.sum - d.sum) / sigma;
-        chi2 += z * z;
-        checked += 1;
-        assert!(z.abs() < 4.0, "{label} cell {i}: semi-analytic {:.4e} vs direct {:.4e} ({z:.2} sigma)", s.sum, d.sum);
-    }
-    eprintln!("{label}: {checked} cells, chi2/dof = {:.2}", chi2 / checked.max(1) as f64);
-    // χ² over all cells below its 0.1 % quantile (Wilson–Hilferty).
-    let k = checked as f64;
-    let limit = k * (1.0 - 2.0 / (9.0 * k) + 3.09 * (2.0 / (9.0 * k)).sqrt()).powi(3);
-    assert!(chi2 < limit, "{label}: chi2 = {chi2:.1} over {checked} cells exceeds {limit:.1}");
-    checked
-}
-
 /// The direct-mode reference of a scene (seed 1), rendered once per test
 /// binary and shared by the tests that compare against it: variance
 /// reduction does not act in direct mode, so the tests that only change
@@ -103,11 +72,11 @@ fn check_unbiased_with_seed(label: &str, toml: &str, vr: &str, direct_photons: u
     let reference = direct_reference(toml, direct_photons);
     let (d, d_regions) = (&reference.0, &reference.1);
     let (s, s_regions) = run_mode(&sc, Mode::SemiAnalytic(ApertureSampling::Auto), sa_photons, sa_seed);
-    assert!(compare(&format!("{label} bins"), &d.waveform_total, d.photons, &s.waveform_total, s.photons) >= 3);
-    assert!(compare(&format!("{label} regions"), &d_regions.tallies, d.photons, &s_regions.tallies, s.photons) >= 3);
-    compare(&format!("{label} total"), &d.received[..1], d.photons, &s.received[..1], s.photons);
+    assert!(compare_tallies(&format!("{label} bins"), &d.waveform_total, d.photons, &s.waveform_total, s.photons) >= 3);
+    assert!(compare_tallies(&format!("{label} regions"), &d_regions.tallies, d.photons, &s_regions.tallies, s.photons) >= 3);
+    compare_tallies(&format!("{label} total"), &d.received[..1], d.photons, &s.received[..1], s.photons);
     let per_order = |r: &RenderResult| r.received_by_order.iter().map(|o| o[0]).collect::<Vec<_>>();
-    compare(&format!("{label} orders"), &per_order(d), d.photons, &per_order(&s), s.photons);
+    compare_tallies(&format!("{label} orders"), &per_order(d), d.photons, &per_order(&s), s.photons);
 }
 
 /// The compact fog scene of the demo, with a given optical depth, HG g and focus.
@@ -289,10 +258,10 @@ fn surface_estimate_agrees_with_the_plain_local_estimate() {
     let mode = Mode::SemiAnalytic(ApertureSampling::Auto);
     let (a, a_regions) = run_mode(&off, mode, 1_000_000, 11);
     let (b, b_regions) = run_mode(&on, mode, 1_000_000, 12);
-    assert!(compare("surface estimate bins", &a.waveform_total, a.photons, &b.waveform_total, b.photons) >= 10);
-    assert!(compare("surface estimate regions", &a_regions.tallies, a.photons, &b_regions.tallies, b.photons) >= 10);
+    assert!(compare_tallies("surface estimate bins", &a.waveform_total, a.photons, &b.waveform_total, b.photons) >= 10);
+    assert!(compare_tallies("surface estimate regions", &a_regions.tallies, a.photons, &b_regions.tallies, b.photons) >= 10);
     let per_order = |r: &RenderResult| r.received_by_order.iter().map(|o| o[0]).collect::<Vec<_>>();
-    compare("surface estimate orders", &per_order(&a), a.photons, &per_order(&b), b.photons);
+    compare_tallies("surface estimate orders", &per_order(&a), a.photons, &per_order(&b), b.photons);
 }
 
 /// A thin fog well in front of a bright background, no targets: most of
@@ -340,9 +309,9 @@ time_span_ns = 30.0
     let per_order = |r: &RenderResult| r.received_by_order.iter().map(|o| o[0]).collect::<Vec<_>>();
     for (label, sc, photons, seed) in [("thin fog", &on, 3_000_000, 22), ("thin fog, volume estimate at every scattering", &all, 1_500_000, 23)] {
         let (b, b_regions) = run_mode(sc, mode, photons, seed);
-        assert!(compare(&format!("{label} bins"), &a.waveform_total, a.photons, &b.waveform_total, b.photons) >= 10);
-        assert!(compare(&format!("{label} regions"), &a_regions.tallies, a.photons, &b_regions.tallies, b.photons) >= 10);
-        compare(&format!("{label} orders"), &per_order(&a), a.photons, &per_order(&b), b.photons);
+        assert!(compare_tallies(&format!("{label} bins"), &a.waveform_total, a.photons, &b.waveform_total, b.photons) >= 10);
+        assert!(compare_tallies(&format!("{label} regions"), &a_regions.tallies, a.photons, &b_regions.tallies, b.photons) >= 10);
+        compare_tallies(&format!("{label} orders"), &per_order(&a), a.photons, &per_order(&b), b.photons);
     }
 }
 
@@ -393,8 +362,8 @@ time_span_ns = 400.0
     let mode = Mode::SemiAnalytic(ApertureSampling::Auto);
     let (a, a_regions) = run_mode(&one, mode, 1_000_000, 31);
     let (b, b_regions) = run_mode(&four, mode, 600_000, 32);
-    assert!(compare("aperture points bins", &a.waveform_total, a.photons, &b.waveform_total, b.photons) >= 10);
-    assert!(compare("aperture points regions", &a_regions.tallies, a.photons, &b_regions.tallies, b.photons) >= 10);
+    assert!(compare_tallies("aperture points bins", &a.waveform_total, a.photons, &b.waveform_total, b.photons) >= 10);
+    assert!(compare_tallies("aperture points regions", &a_regions.tallies, a.photons, &b_regions.tallies, b.photons) >= 10);
     let per_order = |r: &RenderResult| r.received_by_order.iter().map(|o| o[0]).collect::<Vec<_>>();
-    compare("aperture points orders", &per_order(&a), a.photons, &per_order(&b), b.photons);
+    compare_tallies("aperture points orders", &per_order(&a), a.photons, &per_order(&b), b.photons);
 }
