@@ -269,6 +269,12 @@ impl PhaseTable {
         dphi_rad / TWO_PI * (self.cumulative(hi.cos()) - self.cumulative(lo.cos()))
     }
 
+    /// Whether F12 is 0 at every node, and so (interpolated through its
+    /// ratio to F11) at every angle: natural light then stays natural.
+    pub fn f12_vanishes(&self) -> bool {
+        self.ratio.iter().all(|r| r[0] == 0.0)
+    }
+
     /// The node angles, rad.
     pub fn theta_rad(&self) -> &[f64] {
         &self.theta_rad

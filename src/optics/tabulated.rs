@@ -252,6 +252,10 @@ impl TabulatedPhaseFunction {
 }
 
 impl PhaseFunction for TabulatedPhaseFunction {
+    /// True when the file's F12 is 0 at every angle (or not given).
+    fn keeps_natural_light(&self) -> bool {
+        self.table.f12_vanishes()
+    }
     fn matrix(&self, cos_theta: f64) -> PhaseMatrix {
         self.table.matrix(cos_theta)
     }
@@ -313,5 +317,16 @@ mod tests {
         let t = parse("angle_deg,f11,f12,f33\n0,1,0,1\n90,1,-0.6,0.8004\n180,1,0,-1\n", "r.csv").unwrap();
         let [f11, f12, _, f33, f34, _] = t.elements[1];
         assert!(f12 * f12 + f33 * f33 + f34 * f34 <= f11 * f11 * (1.0 + 1e-12));
+    }
+
+    /// Only a table without F12 lets the engine drop the Stokes vector.
+    #[test]
+    fn natural_light_only_without_f12() {
+        let natural = |csv: &str| TabulatedPhaseFunction::from_spec(&parse(csv, "n.csv").unwrap()).unwrap().keeps_natural_light();
+        assert!(natural("0,2\n90,1\n180,2\n"));
+        assert!(natural("angle_deg,f11,f12,f33\n0,1,0,1\n90,1,0,0.8\n180,1,0,-1\n"));
+        assert!(!natural("angle_deg,f11,f12,f33\n0,1,0,1\n90,1,-0.6,0.8\n180,1,0,-1\n"));
+        // F34 acts on U and V only, which natural light lacks.
+        assert!(natural("angle_deg,f11,f33,f34\n0,1,1,0\n90,1,0.6,0.3\n180,1,-1,0\n"));
     }
 }
