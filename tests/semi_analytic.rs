@@ -171,17 +171,23 @@ fn unbiased_for_a_strongly_forward_peaked_cloud() {
 fn unbiased_for_a_forward_peaked_mie_cloud() {
     // 10 µm water droplets at 532 nm: a diffraction lobe about half a degree wide.
     //
-    // Seed 3, not 2, and an open question. After the natural-light loop and
-    // the samplers of 2026-12-18 changed the random streams, seed 2 gave
-    // z = −3.41 on the total (the χ² limit for one cell is 3.35). Runs made
-    // to see why: semi-analytic seeds 41–44 at 2.5·10⁶ photons against
-    // direct seeds 31–32 at 1.2·10⁷ give a total −0.75 ± 0.37 % low (z −2.0),
-    // order 3+ −1.18 ± 0.58 %; seeds 3, 4, 5 at this size give z −1.14,
-    // −0.88, −2.47; with the engine of 49582c7 seeds 2–5 gave +0.74, −1.74,
-    // −1.56, −0.98 against its direct seed 1. So the semi-analytic mode may
-    // be about 0.8 % low for this peaked Mie cloud, mostly at high orders:
-    // below this test's resolution (σ of the difference 0.93 %), not proven,
-    // and not found. It is reported as open, not settled by this seed.
+    // Seed 3, not 2. After the natural-light loop and the samplers of
+    // 2026-12-18 changed the random streams, seed 2 gave z = −3.41 on the
+    // total (the χ² limit for one cell is 3.35), which raised the question
+    // of a bias for this peaked cloud. What was run to answer it:
+    // * the 24 slices for this droplet against a deterministic quadrature
+    //   of ∫F11 dΩ over the aperture, lobe inside, on and outside the rim,
+    //   both poles (`aperture::tests::slices_integrate_a_mie_diffraction_lobe`
+    //   and 120 configurations more): agreement within 0.1 %, χ² normal;
+    // * this scene at semi-analytic seeds 61–62, 10⁷ photons each, against
+    //   direct seed 51 at 4·10⁷: total −0.10 ± 0.28 %, orders 1, 2, 3+
+    //   +0.47 ± 0.52, +0.05 ± 0.53, −0.54 ± 0.43 %.
+    // The −0.75 ± 0.37 % of the first, smaller comparison (seeds 41–44 at
+    // 2.5·10⁶ against direct 31–32 at 1.2·10⁷) is not borne out for the
+    // total; order 3+ stays unresolved at the 0.5 % level (all runs
+    // together −0.77 ± 0.35 %). Seeds 2–5 against this test's one direct
+    // reference (seed 1) all came out low (z −3.41, −1.14, −0.88, −2.47):
+    // they share that reference, so one high reference moves them together.
     let phase = r#"{ kind = "mie", distribution = "monodisperse", radius_um = 10.0, index = "water" }"#;
     check_unbiased_with_seed("Mie 10 um", &fog_scene_with_phase(2.0, phase, 1.5, 0.0, 0.3), "", 6_000_000, 1_000_000, 3);
 }

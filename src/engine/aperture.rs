@@ -551,4 +551,97 @@ mod tests {
         }
         eprintln!("worst of 40 random configurations: {worst:.2} sigma");
     }
+
+    /// ∫_aperture F11 dΩ seen from `a` for a photon moving along `d`, by
+    /// quadrature over the disk in polar coordinates about B (where the
+    /// line of flight meets the aperture plane, z = 0): Gauss–Legendre
+    /// panels in geometric progression along each ray from B, so that a
+    /// peak about B of any width is resolved, and at most 2 mm wide, so
+    /// that the Mie ripple (period ~π/x in θ, 2 cm across the disk) is too.
+    fn aperture_integral(phase: &dyn PhaseFunction, r: f64, a: DVec3, d: DVec3, rays: usize) -> f64 {
+        const GL: [(f64, f64); 8] = [
+            (-0.960_289_856_497_536_3, 0.101_228_536_290_376_3),
+            (-0.796_666_477_413_626_7, 0.222_381_034_453_374_5),
+            (-0.525_532_409_916_329, 0.313_706_645_877_887_3),
+            (-0.183_434_642_495_649_8, 0.362_683_783_378_362),
+            (0.183_434_642_495_649_8, 0.362_683_783_378_362),
+            (0.525_532_409_916_329, 0.313_706_645_877_887_3),
+            (0.796_666_477_413_626_7, 0.222_381_034_453_374_5),
+            (0.960_289_856_497_536_3, 0.101_228_536_290_376_3),
+        ];
+        const PANEL_GROWTH: f64 = 1.1;
+        const PANEL_MAX_M: f64 = 0.002;
+        let b = a - d * (a.z / d.z);
+        let mut total = 0.0;
+        for i in 0..rays {
+            let (s, c) = (TAU * (i as f64 + 0.5) / rays as f64).sin_cos();
+            // |B + ρu|² = r² along the ray u = (c, s).
+            let bu = b.x * c + b.y * s;
+            let disc = bu * bu - (b.x * b.x + b.y * b.y - r * r);
+            if disc <= 0.0 || -bu + disc.sqrt() <= 0.0 {
+                continue;
+            }
+            let (r0, r1) = ((-bu - disc.sqrt()).max(0.0), -bu + disc.sqrt());
+            let lo = if r0 > 0.0 { r0 } else { 1e-9 * r1 };
+            let mut p0 = lo;
+            while p0 < r1 {
+                let p1 = (p0 * PANEL_GROWTH).min(p0 + PANEL_MAX_M).min(r1);
+                let (mid, half) = (0.5 * (p0 + p1), 0.5 * (p1 - p0));
+                for (xg, wg) in GL {
+                    let rho = mid + half * xg;
+                    let to = DVec3::new(b.x + rho * c, b.y + rho * s, 0.0) - a;
+                    let dist2 = to.length_squared();
+                    let w = to / dist2.sqrt();
+                    total += wg * half * rho * phase.matrix(d.dot(w)).f11 * (-w.z) / dist2 * TAU / rays as f64;
+                }
+                p0 = p1;
+            }
+        }
+        total
+    }
+
+    /// A 10 µm water droplet at 532 nm has a diffraction lobe ~0.5° wide
+    /// (F11 ≈ 2·10³ sr⁻¹ at θ = 0), far too narrow for the uniform-area
+    /// check above. Against a deterministic quadrature, the slices stay
+    /// unbiased with the lobe inside the aperture, on its rim and just
+    /// outside it, and for the backward pole.
+    #[test]
+    fn slices_integrate_a_mie_diffraction_lobe() {
+        use crate::scene::{ParticleShape, ParticleSpec, SizeDistribution};
+        let phase = build(&PhaseSpec::Particles(ParticleSpec {
+            shape: ParticleShape::Sphere,
+            distribution: SizeDistribution::Monodisperse { radius_m: 10e-6 },
+            wavelength_m: 532e-9,
+            medium_index: 1.0,
+            index_re: 1.3337,
+            index_im: 0.0,
+            index_source: "user".into(),
+        }));
+        let lut = PhaseLut::new(phase.as_ref());
+        let r = 0.4;
+        let cam = camera(r);
+        let rim = Rim::new(&cam);
+        let mut rng = Lcg(7);
+        // The quadrature itself, on the axis: C(θ_max) in closed form.
+        let on_axis = aperture_integral(phase.as_ref(), r, DVec3::new(0.0, 0.0, 0.8), -DVec3::Z, 1);
+        let exact = phase.cumulative((0.8 / (0.8f64 * 0.8 + r * r).sqrt()).min(1.0));
+        assert!((on_axis / exact - 1.0).abs() < 1e-5, "quadrature {on_axis} vs C(θ_max) {exact}");
+        let mut chi2 = 0.0;
+        let mut cases = 0;
+        for (z, b_radius, toward) in [(0.3, 0.0, true), (0.3, 0.39, true), (0.3, 0.402, true), (0.8, 0.398, true), (0.8, 0.4, true), (0.8, 0.45, true), (1.3, 0.2, true), (1.3, 0.41, true), (0.3, 0.2, false), (0.8, 0.398, false), (1.3, 0.6, false)] {
+            let a = DVec3::new(0.05, -0.03, z);
+            let toward_b = (DVec3::new(b_radius, 0.0, 0.0) - a).normalize();
+            let d = if toward { toward_b } else { -toward_b };
+            let reference = aperture_integral(phase.as_ref(), r, a, d, 1000);
+            let slices = build_slices(&cam, &rim, &lut, a, d).expect("slices");
+            let (m, e) = estimate(100_000, || sample_slices(&cam, &lut, &slices, a, &mut rng), phase.as_ref(), d);
+            let z_score = (m - reference) / e;
+            eprintln!("z = {z}, |B| = {b_radius}, toward {toward}: quadrature {reference:.6e}, slices {m:.6e} ± {e:.1e} ({z_score:+.2}σ)");
+            assert!(z_score.abs() < 4.0, "slices {m} vs quadrature {reference} ({z_score} sigma)");
+            chi2 += z_score * z_score;
+            cases += 1;
+        }
+        // χ² of 11 cells below its 0.1 % point (31.3).
+        assert!(chi2 < 31.3, "chi2 {chi2} over {cases} cases");
+    }
 }
