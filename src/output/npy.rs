@@ -114,17 +114,13 @@ fn parse_npy_f32(bytes: &[u8]) -> Result<(Vec<usize>, Vec<f32>), String> {
         .filter(|s| !s.is_empty())
         .map(|s| s.trim_end_matches('L').parse::<usize>().map_err(|_| format!("bad shape entry {s:?}")))
         .collect::<Result<Vec<_>, _>>()?;
-    let count = shape
+    let needed = shape
         .iter()
-        .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+        .try_fold(4usize, |acc, &d| acc.checked_mul(d))
         .ok_or("shape product overflows")?;
     let data = &bytes[data_start..];
-    if data.len() != count * 4 {
-        return Err(format!(
-            "shape {shape:?} needs {} data bytes but the file has {}",
-            count * 4,
-            data.len()
-        ));
+    if data.len() != needed {
+        return Err(format!("shape {shape:?} needs {needed} data bytes but the file has {}", data.len()));
     }
     let values = data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
     Ok((shape, values))
@@ -186,5 +182,7 @@ mod tests {
         assert!(parse_npy_f32(&patched(b"<f4", b">f4")).unwrap_err().contains("descr"));
         assert!(parse_npy_f32(&patched(b"False", b"True ")).unwrap_err().contains("fortran_order"));
         assert!(parse_npy_f32(b"not an npy file").is_err());
+        // 2⁶² floats fit a usize, their bytes do not.
+        assert!(parse_npy_f32(&npy_header(&[1 << 62])).unwrap_err().contains("overflows"));
     }
 }
