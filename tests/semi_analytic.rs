@@ -179,15 +179,14 @@ fn unbiased_for_a_forward_peaked_mie_cloud() {
     //   of ∫F11 dΩ over the aperture, lobe inside, on and outside the rim,
     //   both poles (`aperture::tests::slices_integrate_a_mie_diffraction_lobe`
     //   and 120 configurations more): agreement within 0.1 %, χ² normal;
-    // * this scene at semi-analytic seeds 61–62, 10⁷ photons each, against
-    //   direct seed 51 at 4·10⁷: total −0.10 ± 0.28 %, orders 1, 2, 3+
-    //   +0.47 ± 0.52, +0.05 ± 0.53, −0.54 ± 0.43 %.
-    // The −0.75 ± 0.37 % of the first, smaller comparison (seeds 41–44 at
-    // 2.5·10⁶ against direct 31–32 at 1.2·10⁷) is not borne out for the
-    // total; order 3+ stays unresolved at the 0.5 % level (all runs
-    // together −0.77 ± 0.35 %). Seeds 2–5 against this test's one direct
-    // reference (seed 1) all came out low (z −3.41, −1.14, −0.88, −2.47):
-    // they share that reference, so one high reference moves them together.
+    // * this scene at semi-analytic seeds 61–65, 10⁷ photons each, against
+    //   direct seeds 51–52 at 1.6·10⁸ in all: total +0.03 ± 0.15 %, orders
+    //   0, 1, 2, 3+ +0.63 ± 0.49, +0.56 ± 0.27, +0.12 ± 0.28, −0.33 ± 0.24 %.
+    // So no deficit: the −0.75 ± 0.37 % of the first, smaller comparison
+    // (seeds 41–44 at 2.5·10⁶ against direct 31–32 at 1.2·10⁷) was a 2σ fluctuation.
+    // Seeds 2–5 against this test's one direct reference (seed 1) all came
+    // out low (z −3.41, −1.14, −0.88, −2.47): they share that reference, so
+    // one high reference moves them together.
     let phase = r#"{ kind = "mie", distribution = "monodisperse", radius_um = 10.0, index = "water" }"#;
     check_unbiased_with_seed("Mie 10 um", &fog_scene_with_phase(2.0, phase, 1.5, 0.0, 0.3), "", 6_000_000, 1_000_000, 3);
 }
