@@ -21,6 +21,8 @@ pub struct Layer {
     /// so that free paths divide once.
     tau_coeffs: [f64; 3],
     inv_c0: f64,
+    /// σ constant (c₁ = c₂ = 0, c₀ > 0), whatever the declared shape.
+    uniform: bool,
 }
 
 impl Layer {
@@ -34,6 +36,7 @@ impl Layer {
             phase: phase::build(&cloud.phase),
             tau_coeffs: [c0, 0.5 * c1, c2 / 3.0],
             inv_c0: if c0 > 0.0 { 1.0 / c0 } else { 0.0 },
+            uniform: c0 > 0.0 && c1 == 0.0 && c2 == 0.0,
         }
     }
 
@@ -163,6 +166,25 @@ impl StratifiedMedium {
     /// (τ = −ln ξ), looking no farther than `max_distance_m`.
     #[inline]
     pub fn free_path(&self, p: DVec3, d: DVec3, tau: f64, max_distance_m: f64) -> FreePath {
+        // The common case, most flights of a fog: inside a uniform cloud the
+        // interaction is τ/σ away, and it stands when that point is still in
+        // the cloud and within reach. Otherwise the general walk below
+        // decides (the same distribution: this is its first step, taken in
+        // distance instead of in T-units).
+        if let Some((i, l)) = self.layers.iter().enumerate().find(|(_, l)| p.z >= l.z_start_m && p.z < l.z_end_m) {
+            if l.uniform {
+                let s = tau * l.inv_c0;
+                let z = p.z + d.z * s;
+                if s < max_distance_m && z >= l.z_start_m && z < l.z_end_m {
+                    return FreePath::Interaction { distance_m: s, layer: i };
+                }
+            }
+        }
+        self.free_path_walk(p, d, tau, max_distance_m)
+    }
+
+    /// [`Self::free_path`] through every cloud on the way, in T-units.
+    fn free_path_walk(&self, p: DVec3, d: DVec3, tau: f64, max_distance_m: f64) -> FreePath {
         if d.z.abs() < 1e-12 {
             // Horizontal: σ is constant along the ray.
             return match self.layer_at(p.z) {
@@ -197,15 +219,23 @@ impl StratifiedMedium {
             if (upward && b <= a) || (!upward && b >= a) {
                 continue;
             }
+            if l.uniform {
+                // σ constant: the T-increment is σ·Δz, and the interaction
+                // lies remaining/σ beyond `a` along z (no polynomial, no
+                // inversion).
+                let segment_z = (b - a).abs() * l.tau_coeffs[0];
+                if segment_z > remaining_z {
+                    let dz_hit = remaining_z * l.inv_c0;
+                    let z_hit = if upward { a + dz_hit } else { a - dz_hit };
+                    return FreePath::Interaction { distance_m: ((z_hit - p.z) / d.z).max(0.0), layer: i };
+                }
+                remaining_z -= segment_z;
+                continue;
+            }
             let ta = l.tau_z(a);
             let tb = l.tau_z(b);
             let segment_z = (tb - ta).abs();
             if segment_z > remaining_z {
-                // Inside a uniform cloud from the start, the path is τ/σ
-                // (the common case: no division, and no detour through z).
-                if a == p.z && remaining_z == tau * dz_abs && l.profile.shape == ProfileShape::Uniform && l.inv_c0 > 0.0 {
-                    return FreePath::Interaction { distance_m: tau * l.inv_c0, layer: i };
-                }
                 // T(z_hit) = T(a) ± remaining·|d_z|.
                 let t_hit = if upward { ta + remaining_z } else { ta - remaining_z };
                 let z_hit = l.z_at_tau(t_hit.max(0.0));
@@ -277,6 +307,47 @@ mod tests {
             let se = (transmitted * (1.0 - transmitted) / n as f64).sqrt();
             assert!((t - transmitted).abs() < 4.0 * se, "{profile:?}: T = {t} vs {transmitted}");
         }
+    }
+
+    /// For any start, direction and τ, the free path is where the optical
+    /// depth of the segment (by `optical_depth`, the closed-form integral,
+    /// an independent route) reaches τ, inside the layer it names; and
+    /// `Beyond` only when the segment up to the limit holds less than τ.
+    /// Starts inside and outside clouds, uniform ones (the shortcut and the
+    /// walk's uniform step) beside linear and parabolic ones, up and down.
+    #[test]
+    fn free_paths_travel_exactly_their_optical_depth() {
+        let medium = StratifiedMedium::new(&[
+            cloud(ExtinctionProfile::uniform(0.3), 5.0, 20.0),
+            cloud(ExtinctionProfile::linear(0.05, 0.4, 10.0), 25.0, 35.0),
+            cloud(ExtinctionProfile::uniform(0.1), 35.0, 60.0),
+        ]);
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let (mut interactions, mut beyond, mut shortcut) = (0, 0, 0);
+        for _ in 0..200_000 {
+            let p = DVec3::new(0.0, 0.0, 70.0 * rng.random::<f64>() - 5.0);
+            let mu: f64 = 2.0 * rng.random::<f64>() - 1.0;
+            let d = DVec3::new((1.0 - mu * mu).sqrt(), 0.0, mu);
+            let tau = -(1.0 - rng.random::<f64>()).ln();
+            let max_m = 200.0 * rng.random::<f64>();
+            match medium.free_path(p, d, tau, max_m) {
+                FreePath::Interaction { distance_m, layer } => {
+                    interactions += 1;
+                    assert!(distance_m >= 0.0 && distance_m < max_m, "{p} {d} {tau}: {distance_m} beyond {max_m}");
+                    let reached = medium.optical_depth(p, d, distance_m);
+                    assert!((reached - tau).abs() <= 1e-9 * (1.0 + tau), "{p} {d}: {reached} against τ {tau}");
+                    let z = p.z + d.z * distance_m;
+                    let l = &medium.layers[layer];
+                    assert!(z >= l.z_start_m - 1e-9 && z <= l.z_end_m + 1e-9, "{p} {d} {tau}: z {z} outside layer {layer}");
+                    shortcut += (medium.layer_at(p.z) == Some(layer) && l.uniform) as u32;
+                }
+                FreePath::Beyond => {
+                    beyond += 1;
+                    assert!(medium.optical_depth(p, d, max_m) <= tau * (1.0 + 1e-12) + 1e-12, "{p} {d} {tau} {max_m}");
+                }
+            }
+        }
+        assert!(interactions > 100_000 && beyond > 20_000 && shortcut > 50_000, "{interactions} {beyond} {shortcut}");
     }
 
     #[test]
