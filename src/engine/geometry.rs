@@ -189,32 +189,38 @@ fn intersect_cylinder(p: DVec3, d: DVec3, limit: f64, c: DVec2, r: f64, z_top: f
 }
 
 /// Slab test for an axis-aligned box hit from outside; returns the entry
-/// distance and the outward normal of the entry face.
+/// distance and the outward normal of the entry face. Along each axis the
+/// ray enters through the face it moves towards last (its near plane is the
+/// lower one when it moves up the axis), so one reciprocal per axis gives
+/// both planes' distances.
 fn intersect_aabb(p: DVec3, d: DVec3, limit: f64, lo: DVec3, hi: DVec3) -> Option<(f64, DVec3)> {
+    let (p, d, lo, hi) = (p.to_array(), d.to_array(), lo.to_array(), hi.to_array());
     let mut t_enter = f64::NEG_INFINITY;
-    let mut t_exit = f64::INFINITY;
-    let mut normal = DVec3::ZERO;
+    let mut t_exit = limit;
+    let mut entry_axis = 0;
     for axis in 0..3 {
-        let (o, v, a, b) = (p[axis], d[axis], lo[axis], hi[axis]);
+        let (o, v) = (p[axis], d[axis]);
         if v.abs() < 1e-300 {
-            if o < a || o > b {
+            if o < lo[axis] || o > hi[axis] {
                 return None;
             }
             continue;
         }
-        let (t0, t1) = ((a - o) / v, (b - o) / v);
-        let (near, far, sign) = if t0 < t1 { (t0, t1, -1.0) } else { (t1, t0, 1.0) };
+        let inv = 1.0 / v;
+        let (near_plane, far_plane) = if v > 0.0 { (lo[axis], hi[axis]) } else { (hi[axis], lo[axis]) };
+        let near = (near_plane - o) * inv;
         if near > t_enter {
             t_enter = near;
-            normal = DVec3::ZERO;
-            normal[axis] = sign;
+            entry_axis = axis;
         }
-        t_exit = t_exit.min(far);
+        t_exit = t_exit.min((far_plane - o) * inv);
     }
-    if t_enter > t_exit || t_enter <= SELF_HIT_M || t_enter > limit {
+    if t_enter > t_exit || t_enter <= SELF_HIT_M {
         return None;
     }
-    Some((t_enter, normal))
+    let mut normal = [0.0; 3];
+    normal[entry_axis] = if d[entry_axis] > 0.0 { -1.0 } else { 1.0 };
+    Some((t_enter, DVec3::from_array(normal)))
 }
 
 /// Reflection off a surface by its BRDF. Returns the outgoing direction,
