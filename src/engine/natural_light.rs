@@ -20,7 +20,6 @@ use super::medium::FreePath;
 use super::result::{order_class, EnergyBudget};
 use super::source::Uniform;
 use super::transport::{HistoryCounts, World};
-use crate::optics::sampling::unit_circle;
 use glam::DVec3;
 
 /// Lift off a surface after a reflection (as `transport` does).
@@ -116,7 +115,7 @@ pub fn run_history(world: &World, rng: &mut impl Uniform, sink: &mut HistorySink
                     return;
                 }
                 let mu = layer.phase.sample_cos_theta(rng.uniform());
-                let (cos_phi, sin_phi) = unit_circle(|| rng.uniform());
+                let (cos_phi, sin_phi) = rng.azimuth();
                 direction = turn(direction, mu, cos_phi, sin_phi);
                 scatterings += 1;
             }
@@ -138,6 +137,7 @@ pub fn run_history(world: &World, rng: &mut impl Uniform, sink: &mut HistorySink
 mod tests {
     use super::*;
     use crate::engine::source::test_rng::Lcg;
+    use crate::optics::sampling::unit_circle;
 
     /// The turned direction is a unit vector at angle θ from the old one,
     /// and φ is uniform: its part perpendicular to the old direction has

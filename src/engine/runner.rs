@@ -63,6 +63,30 @@ impl Uniform for ChunkRng {
     fn normal(&mut self) -> f64 {
         super::ziggurat::normal(|| self.0.next_u64())
     }
+
+    /// The azimuth of a point uniform in the unit disk, by rejection from
+    /// the square, doubled: (x² − y², 2xy)/r² needs no square root (von
+    /// Neumann 1951). Both coordinates come from one word, 32 bits each
+    /// (the two halves of a PCG output are independent): the square is then
+    /// a grid of step 2⁻³¹, and the grid cells that a sector's two edges
+    /// cut (some 2³² of area 2⁻⁶² each) change any sector's probability by
+    /// less than 10⁻⁹, far below any tally's noise; an azimuth then costs
+    /// 4/π words instead of 8/π.
+    #[inline]
+    fn azimuth(&mut self) -> (f64, f64) {
+        const STEP: f64 = 1.0 / (1u64 << 31) as f64;
+        loop {
+            let word = self.0.next_u64();
+            let x = ((word >> 32) as u32 as i32) as f64 * STEP;
+            let y = (word as u32 as i32) as f64 * STEP;
+            let r2 = x * x + y * y;
+            // Away from the centre, where the angle is not resolved.
+            if r2 <= 1.0 && r2 > 1e-12 {
+                let inv = 1.0 / r2;
+                return ((x * x - y * y) * inv, 2.0 * x * y * inv);
+            }
+        }
+    }
 }
 
 /// What one chunk produced.
@@ -631,6 +655,32 @@ fn run_chunk(
 mod tests {
     use super::*;
     use std::sync::atomic::{AtomicU64, Ordering};
+
+    /// The one-word azimuths: unit vectors whose angles fall evenly into 90
+    /// sectors (χ², 89 dof, its 99.99 % point 141), with E cos φ = E sin φ
+    /// = E cos φ sin φ = 0 and E cos²φ = 1/2 (standard errors √(1/2n),
+    /// √(1/8n) and √(1/8n)), 4·10⁶ draws.
+    #[test]
+    fn one_word_azimuths_are_uniform() {
+        let mut rng = ChunkRng::new(5, 3);
+        let (n, sectors) = (4_000_000usize, 90usize);
+        let mut counts = vec![0u64; sectors];
+        let (mut sum_c, mut sum_s, mut sum_cs, mut sum_c2) = (0.0, 0.0, 0.0, 0.0);
+        for _ in 0..n {
+            let (c, s) = rng.azimuth();
+            assert!((c * c + s * s - 1.0).abs() < 1e-12, "{c} {s}");
+            let phi = s.atan2(c) + std::f64::consts::PI;
+            counts[((phi / std::f64::consts::TAU * sectors as f64) as usize).min(sectors - 1)] += 1;
+            (sum_c, sum_s, sum_cs, sum_c2) = (sum_c + c, sum_s + s, sum_cs + c * s, sum_c2 + c * c);
+        }
+        let e = n as f64 / sectors as f64;
+        let chi2: f64 = counts.iter().map(|&k| (k as f64 - e).powi(2) / e).sum();
+        assert!(chi2 < 141.0, "χ² {chi2}");
+        let nf = n as f64;
+        for (name, mean, se) in [("cos", sum_c / nf, (0.5 / nf).sqrt()), ("sin", sum_s / nf, (0.5 / nf).sqrt()), ("cos·sin", sum_cs / nf, (0.125 / nf).sqrt()), ("cos² − 1/2", sum_c2 / nf - 0.5, (0.125 / nf).sqrt())] {
+            assert!(mean.abs() < 4.0 * se, "E {name} = {mean} (σ {se})");
+        }
+    }
 
     #[test]
     fn chunks_are_merged_in_order_with_a_bounded_window() {

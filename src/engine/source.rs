@@ -77,6 +77,11 @@ pub trait Uniform {
         let u2 = self.uniform();
         (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
     }
+    /// (cos φ, sin φ) for φ uniform on [0, 2π).
+    #[inline]
+    fn azimuth(&mut self) -> (f64, f64) {
+        crate::optics::sampling::unit_circle(|| self.uniform())
+    }
 }
 
 impl SourceSet {
@@ -194,7 +199,7 @@ fn beam_direction(axis: DVec3, e1: DVec3, e2: DVec3, divergence_rad: f64, one_mi
         BeamProfile::TopHat => {
             let cos_t = 1.0 - rng.uniform() * one_minus_cos_half;
             let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
-            let (c, s) = crate::optics::sampling::unit_circle(|| rng.uniform());
+            let (c, s) = rng.azimuth();
             (axis * cos_t + e1 * (sin_t * c) + e2 * (sin_t * s)).normalize()
         }
         BeamProfile::Gaussian => {
