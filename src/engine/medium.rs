@@ -4,7 +4,7 @@
 //! integrated in closed form and inverted, with no fixed step.
 
 use crate::optics::phase::{self, PhaseFunction};
-use crate::scene::{Cloud, ExtinctionProfile, ProfileShape};
+use crate::scene::{Cloud, ExtinctionProfile, PhaseSpec, ProfileShape};
 use glam::DVec3;
 use std::sync::Arc;
 
@@ -23,6 +23,9 @@ pub struct Layer {
     inv_c0: f64,
     /// σ constant (c₁ = c₂ = 0, c₀ > 0), whatever the declared shape.
     uniform: bool,
+    /// The phase function's cos θ sampler without the dynamic call, for
+    /// Henyey–Greenstein clouds (the common fog model).
+    hg: Option<HgSampler>,
 }
 
 impl Layer {
@@ -37,6 +40,20 @@ impl Layer {
             tau_coeffs: [c0, 0.5 * c1, c2 / 3.0],
             inv_c0: if c0 > 0.0 { 1.0 / c0 } else { 0.0 },
             uniform: c0 > 0.0 && c1 == 0.0 && c2 == 0.0,
+            hg: match cloud.phase {
+                PhaseSpec::HenyeyGreenstein { g } => HgSampler::new(g),
+                _ => None,
+            },
+        }
+    }
+
+    /// cos θ of a scattering in this cloud from a uniform `u` in [0, 1):
+    /// `phase.sample_cos_theta(u)`, with Henyey–Greenstein's done here.
+    #[inline]
+    pub fn sample_cos_theta(&self, u: f64) -> f64 {
+        match &self.hg {
+            Some(hg) => hg.sample_cos_theta(u),
+            None => self.phase.sample_cos_theta(u),
         }
     }
 
@@ -71,6 +88,32 @@ impl Layer {
             ProfileShape::Parabolic => invert_monotone(|s| self.profile.optical_depth(s), |s| self.profile.sigma_per_m(s), tau, thickness),
         };
         self.z_start_m + depth.clamp(0.0, thickness)
+    }
+}
+
+/// Henyey–Greenstein's inverse cumulative distribution (Henyey & Greenstein
+/// 1941; Witt 1977): μ = [1 + g² − ((1 − g²)/(1 − g + 2gu))²]/(2g), with
+/// its constants and 1/(2g) computed once, so that a draw divides once
+/// (`optics::phase::HenyeyGreenstein` divides twice, through a dynamic call).
+#[derive(Debug, Clone, Copy)]
+struct HgSampler {
+    one_plus_g2: f64,
+    one_minus_g2: f64,
+    one_minus_g: f64,
+    two_g: f64,
+    inv_two_g: f64,
+}
+
+impl HgSampler {
+    /// None for |g| < 10⁻⁶, which `HenyeyGreenstein` samples as isotropic.
+    fn new(g: f64) -> Option<Self> {
+        (g.abs() >= 1e-6).then(|| Self { one_plus_g2: 1.0 + g * g, one_minus_g2: 1.0 - g * g, one_minus_g: 1.0 - g, two_g: 2.0 * g, inv_two_g: 0.5 / g })
+    }
+
+    #[inline]
+    fn sample_cos_theta(&self, u: f64) -> f64 {
+        let k = self.one_minus_g2 / (self.one_minus_g + self.two_g * u);
+        ((self.one_plus_g2 - k * k) * self.inv_two_g).clamp(-1.0, 1.0)
     }
 }
 
@@ -348,6 +391,24 @@ mod tests {
             }
         }
         assert!(interactions > 100_000 && beyond > 20_000 && shortcut > 50_000, "{interactions} {beyond} {shortcut}");
+    }
+
+    /// The layer's own Henyey–Greenstein sampler gives the phase
+    /// function's cos θ to round-off, for g of either sign and tiny |g|.
+    #[test]
+    fn the_hg_shortcut_samples_as_the_phase_function() {
+        for g in [0.85, 0.3, -0.6, 0.999, 1e-7, 2e-6] {
+            let c = Cloud { phase: PhaseSpec::HenyeyGreenstein { g }, ..cloud(ExtinctionProfile::uniform(1.0), 0.0, 1.0) };
+            let layer = &StratifiedMedium::new(&[c]).layers[0];
+            assert_eq!(layer.hg.is_some(), g.abs() >= 1e-6, "g {g}");
+            for k in 0..=10_000 {
+                let u = k as f64 / 10_000.0 * (1.0 - f64::EPSILON);
+                let (mine, theirs) = (layer.sample_cos_theta(u), layer.phase.sample_cos_theta(u));
+                // (1 − μ) carries the forward peak: compare it relatively,
+                // down to a few ulps of μ.
+                assert!((mine - theirs).abs() <= 1e-12 * (1.0 - theirs) + 4.0 * f64::EPSILON, "g {g}, u {u}: {mine} against {theirs}");
+            }
+        }
     }
 
     #[test]

@@ -114,7 +114,7 @@ pub fn run_history(world: &World, rng: &mut impl Uniform, sink: &mut HistorySink
                     budget.absorbed_medium_j += weight_j;
                     return;
                 }
-                let mu = layer.phase.sample_cos_theta(rng.uniform());
+                let mu = layer.sample_cos_theta(rng.uniform());
                 let (cos_phi, sin_phi) = rng.azimuth();
                 direction = turn(direction, mu, cos_phi, sin_phi);
                 scatterings += 1;
