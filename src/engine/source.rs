@@ -33,10 +33,11 @@ pub struct SourceSet {
     pub total_energy_j: f64,
 }
 
-/// A beam's axis completed to an orthonormal basis, and 1 − cos of its half
-/// divergence (2 sin²(θ_half/2), without cancellation).
+/// A beam's axis (normalized) completed to an orthonormal basis, and 1 − cos
+/// of its half divergence (2 sin²(θ_half/2), without cancellation).
 #[derive(Debug, Clone, Copy)]
 struct EmitterFrame {
+    axis: DVec3,
     e1: DVec3,
     e2: DVec3,
     one_minus_cos_half: f64,
@@ -46,10 +47,11 @@ impl EmitterFrame {
     fn new(source: &Source) -> Self {
         match &source.emitter {
             Emitter::Beam { direction, divergence_rad, .. } => {
-                let (e1, e2) = orthonormal_basis(*direction);
-                Self { e1, e2, one_minus_cos_half: 2.0 * (0.25 * divergence_rad).sin().powi(2) }
+                let axis = direction.normalize();
+                let (e1, e2) = orthonormal_basis(axis);
+                Self { axis, e1, e2, one_minus_cos_half: 2.0 * (0.25 * divergence_rad).sin().powi(2) }
             }
-            Emitter::Pattern { .. } => Self { e1: DVec3::X, e2: DVec3::Y, one_minus_cos_half: 0.0 },
+            Emitter::Pattern { .. } => Self { axis: DVec3::Z, e1: DVec3::X, e2: DVec3::Y, one_minus_cos_half: 0.0 },
         }
     }
 }
@@ -143,8 +145,8 @@ pub struct Ray {
 
 fn emit_from(source: &Source, frame: &EmitterFrame, rng: &mut impl Uniform, stratum: Option<Stratum>) -> Ray {
     let (position, direction) = match &source.emitter {
-        Emitter::Beam { position, direction, diameter_m, divergence_rad, profile } => {
-            let (e1, e2) = (frame.e1, frame.e2);
+        Emitter::Beam { position, diameter_m, divergence_rad, profile, .. } => {
+            let (direction, e1, e2) = (&frame.axis, frame.e1, frame.e2);
             let origin = if *diameter_m > 0.0 {
                 let (x, y) = crate::optics::sampling::unit_disk(|| rng.uniform());
                 *position + (e1 * x + e2 * y) * (0.5 * diameter_m)
@@ -197,10 +199,14 @@ fn beam_direction(axis: DVec3, e1: DVec3, e2: DVec3, divergence_rad: f64, one_mi
     let half = 0.5 * divergence_rad;
     match profile {
         BeamProfile::TopHat => {
-            let cos_t = 1.0 - rng.uniform() * one_minus_cos_half;
-            let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
+            // sin θ from 1 − cos θ, without cancellation near the axis.
+            let one_minus_cos = rng.uniform() * one_minus_cos_half;
+            let sin_t = (one_minus_cos * (2.0 - one_minus_cos)).sqrt();
             let (c, s) = rng.azimuth();
-            (axis * cos_t + e1 * (sin_t * c) + e2 * (sin_t * s)).normalize()
+            let w = axis * (1.0 - one_minus_cos) + e1 * (sin_t * c) + e2 * (sin_t * s);
+            // Unit to round-off already (an orthonormal frame); one Newton
+            // step towards |w| = 1 instead of a square root and a division.
+            w * (1.5 - 0.5 * w.length_squared())
         }
         BeamProfile::Gaussian => {
             // I(θ) ∝ exp(−2θ²/w²) with w = half: per-axis σ = w/2.
