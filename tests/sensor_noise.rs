@@ -176,6 +176,9 @@ fn det_gauss() -> DetectorConfig {
 fn statistics_gaussian_approximation() {
     // Mean and variance are the model's; the skewness is not (not checked).
     check_statistics("Gaussian μ=400", iccd(), 800.0, NoiseModel::Gaussian { min_mean_e: 100.0 }, false);
+    // Below the threshold the pixels are the exact model's, skewness included.
+    let det = DetectorConfig { gain: 50.0, excess_noise_factor: 3.0, read_noise_e: 10.0, quantum_efficiency: 0.3, ..iccd() };
+    check_statistics("Gaussian model, F=3 μ=3 (exact below 100 e)", det, 10.0, NoiseModel::Gaussian { min_mean_e: 100.0 }, true);
 }
 
 fn small_sensor(det: DetectorConfig) -> Sensor {

@@ -271,8 +271,7 @@ impl DetectorModel {
         } else if self.gauss_min_e.is_infinite() {
             chain::exact_row(&self.chain_params(), energy, out, self.seed, frame_id, row);
         } else {
-            out.copy_from_slice(energy);
-            self.gaussian_row(out, frame_id, row);
+            self.gaussian_row(energy, out, frame_id, row);
         }
     }
 
@@ -284,33 +283,52 @@ impl DetectorModel {
         }
     }
 
-    /// `NoiseModel::Gaussian`: energies → counts in place, exact below the threshold.
-    fn gaussian_row(&self, row_vals: &mut [f64], frame_id: u64, row: u64) {
+    /// `NoiseModel::Gaussian`: energies → counts, exact below the threshold.
+    /// The pixels below it take the exact chain (four lanes at a time), in
+    /// blocks copied to the stack with the bright pixels made dark; each
+    /// block draws from its own stream, apart from the row's scalar stream
+    /// that the bright pixels' Gaussians use.
+    fn gaussian_row(&self, energy: &[f64], out: &mut [f64], frame_id: u64, row: u64) {
+        const BLOCK: usize = 64;
+        let params = self.chain_params();
         let mut rng = RowRng::new(self.seed, frame_id, row);
-        for v in row_vals.iter_mut() {
-            let mu = *v * self.pe_per_j + self.dark_e;
-            let e = if mu >= self.gauss_min_e {
-                let mean = self.gain * mu;
-                let var = self.gain * self.gain * self.excess_noise_factor * mu;
-                let room = self.full_well_e - mean;
-                if mean * mean > 36.0 * var && (room > 0.0 && room * room > 36.0 * var) {
-                    // Neither the clip at 0 nor the full well can act (beyond
-                    // 6σ): shot, gain and read noise as one Gaussian.
-                    let total = (var + self.read_noise_e * self.read_noise_e).sqrt();
-                    *v = (mean + total * rng.normal()) * self.counts_per_e + self.black_level_counts;
-                    continue;
+        let mut dim = [0.0f64; BLOCK];
+        for (b, (e, o)) in energy.chunks(BLOCK).zip(out.chunks_mut(BLOCK)).enumerate() {
+            let dim = &mut dim[..e.len()];
+            let mut any_dim = false;
+            for (d, &j) in dim.iter_mut().zip(e) {
+                let bright = j * self.pe_per_j + self.dark_e >= self.gauss_min_e;
+                *d = if bright { 0.0 } else { j };
+                any_dim |= !bright;
+            }
+            if any_dim {
+                // Rows are below 2³²; block keys lie above every row.
+                chain::exact_row(&params, dim, o, self.seed, frame_id, row | ((b as u64 + 1) << 32));
+            }
+            for (v, &j) in o.iter_mut().zip(e) {
+                let mu = j * self.pe_per_j + self.dark_e;
+                if mu >= self.gauss_min_e {
+                    *v = self.gaussian_pixel(&mut rng, mu);
                 }
-                let x = mean + var.sqrt() * rng.normal();
-                if x > 0.0 {
-                    x
-                } else {
-                    0.0
-                }
-            } else {
-                self.exact_charge(&mut rng, mu)
-            };
-            *v = self.read_out(&mut rng, e);
+            }
         }
+    }
+
+    /// One pixel of mean `mu` primary electrons at or above the Gaussian
+    /// threshold → counts.
+    #[inline]
+    fn gaussian_pixel(&self, rng: &mut RowRng, mu: f64) -> f64 {
+        let mean = self.gain * mu;
+        let var = self.gain * self.gain * self.excess_noise_factor * mu;
+        let room = self.full_well_e - mean;
+        if mean * mean > 36.0 * var && (room > 0.0 && room * room > 36.0 * var) {
+            // Neither the clip at 0 nor the full well can act (beyond
+            // 6σ): shot, gain and read noise as one Gaussian.
+            let total = (var + self.read_noise_e * self.read_noise_e).sqrt();
+            return (mean + total * rng.normal()) * self.counts_per_e + self.black_level_counts;
+        }
+        let x = mean + var.sqrt() * rng.normal();
+        self.read_out(rng, if x > 0.0 { x } else { 0.0 })
     }
 
     /// Full well, read noise and conversion: electrons after the gain → counts.
@@ -321,20 +339,6 @@ impl DetectorModel {
             e += self.read_noise_e * rng.normal();
         }
         e * self.counts_per_e + self.black_level_counts
-    }
-
-    /// Electrons after the gain for a mean of `mu` primary electrons:
-    /// Poisson, then a gamma-distributed multiplication.
-    #[inline]
-    fn exact_charge(&self, rng: &mut RowRng, mu: f64) -> f64 {
-        let n = rng.poisson(if mu > 0.0 { mu } else { 0.0 });
-        if n == 0.0 {
-            0.0
-        } else if self.shape_per_e > 0.0 {
-            rng.gamma(n * self.shape_per_e) * self.gamma_scale
-        } else {
-            self.gain * n
-        }
     }
 
     /// Counts (or J) of one row → pixel bytes.
