@@ -116,6 +116,8 @@ pub(super) struct Shared {
     gvcp: UdpSocket,
     identity: GigeIdentity,
     xml: &'static [u8],
+    /// The bootstrap's first URL (where the XML lies), made once.
+    xml_url: String,
     mac: [u8; 6],
     ip: Ipv4Addr,
     stream_source_port: u16,
@@ -178,6 +180,7 @@ pub(crate) fn start(cfg: &GigeConfig, identity: GigeIdentity, xml: &'static [u8]
         gvcp: gvcp.try_clone().map_err(LinkError::Io)?,
         identity,
         xml,
+        xml_url: regmap::xml_url(xml.len()),
         // Locally administered, from the address: stable across runs.
         mac: [0x02, 0x55, o[0], o[1], o[2], o[3]],
         ip,

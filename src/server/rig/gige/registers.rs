@@ -31,10 +31,11 @@ pub(super) fn discovery_ack(shared: &Shared, out: &mut [u8]) -> usize {
     n
 }
 
-pub(super) fn put_str(out: &mut [u8], s: &str) {
+/// `s` then zeros, the last byte always 0 (a C string of the field's size).
+fn put_bytes(out: &mut [u8], s: &[u8]) {
     out.fill(0);
     let n = s.len().min(out.len() - 1);
-    out[..n].copy_from_slice(&s.as_bytes()[..n]);
+    out[..n].copy_from_slice(&s[..n]);
 }
 
 /// Reads bootstrap bytes, or the XML, into `out` (4-aligned).
@@ -55,24 +56,28 @@ pub(super) fn read_memory(shared: &Shared, address: u32, out: &mut [u8]) -> Resu
     if end > regmap::FEATURE_BASE as usize {
         return Err(Status::InvalidAddress);
     }
-    // String regions first (bytes, not words).
+    // String regions first (bytes, not words), borrowed: a READMEM (and
+    // every discovery ack) allocates nothing. The user name is the bytes
+    // the host wrote, up to its first 0.
     let id = &shared.identity;
-    let strings: [((u32, u32), String); 8] = [
-        (regmap::MANUFACTURER_NAME, id.vendor.clone()),
-        (regmap::MODEL_NAME, id.model.clone()),
-        (regmap::DEVICE_VERSION, id.version.clone()),
-        (regmap::MANUFACTURER_INFO, "Undique flash-ladar emulator".into()),
-        (regmap::SERIAL_NUMBER, id.serial.clone()),
-        (regmap::USER_NAME, String::from_utf8_lossy(&shared.lock().user_name).trim_end_matches('\0').to_string()),
-        (regmap::FIRST_URL, regmap::xml_url(shared.xml.len())),
-        (regmap::SECOND_URL, String::new()),
+    let user_name = shared.lock().user_name;
+    let user_len = user_name.iter().position(|&b| b == 0).unwrap_or(user_name.len());
+    let strings: [((u32, u32), &[u8]); 8] = [
+        (regmap::MANUFACTURER_NAME, id.vendor.as_bytes()),
+        (regmap::MODEL_NAME, id.model.as_bytes()),
+        (regmap::DEVICE_VERSION, id.version.as_bytes()),
+        (regmap::MANUFACTURER_INFO, b"Undique flash-ladar emulator"),
+        (regmap::SERIAL_NUMBER, id.serial.as_bytes()),
+        (regmap::USER_NAME, &user_name[..user_len]),
+        (regmap::FIRST_URL, shared.xml_url.as_bytes()),
+        (regmap::SECOND_URL, b""),
     ];
     let mut a = address;
     let mut i = 0usize;
     while i < out.len() {
         if let Some(((start, len), s)) = strings.iter().find(|((s, l), _)| (*s..s + l).contains(&a)) {
             let mut field = [0u8; 512];
-            put_str(&mut field[..*len as usize], s);
+            put_bytes(&mut field[..*len as usize], s);
             let from = (a - start) as usize;
             let k = (*len as usize - from).min(out.len() - i);
             out[i..i + k].copy_from_slice(&field[from..from + k]);
